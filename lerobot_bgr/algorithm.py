@@ -1,0 +1,206 @@
+"""Algorithm 1 of the paper (BGR, novel-scenario deployment), per env and batched over envs.
+
+    S_avoid <- {}
+    while not successful:
+        sample a_1..a_N ~ pi(. | s_{t-1})              # the policy adapter, N > 1 only once S_avoid != {}
+        a* <- argmax_i min_{t,j} ||S_avoid_j - (a_i)_t||^2   # :meth:`BGRController.choose`  (Eq. skew)
+        execute a*, observe s_t
+        y <- V(s_t) + sum_m gamma^m r_{t-k+m}           # :meth:`BGRController.observe` via the trigger rule
+        if V(s_{t-k}) > y:                             #   (:class:`~lerobot_bgr.monitor.ProgressMonitor`)
+            recover to a neutral state                 # :class:`~lerobot_bgr.recovery.RetractRecovery`
+            S_avoid <- S_avoid U {s_{t-1}}             # :class:`~lerobot_bgr.skew.AvoidanceMemory`
+
+This module owns the decisions and the per-env state; it does not run models. The LeRobot ``bgr`` policy
+feeds it value distributions and proprio states and asks it which chunk to execute. Choices the paper
+leaves open and this implementation makes:
+
+* the avoidance point is the proprio state *at the trigger step* in the subspace the chosen action dims live
+  in (e.g. end-effector position), so Eq. skew compares like with like;
+* the monitor is not fed while an env recovers, and its history restarts at the trigger, so the next attempt
+  is judged only on its own states;
+* after ``max_recoveries`` recoveries in an episode (the paper caps at 20) the trigger is no longer checked.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from lerobot_bgr.monitor import ProgressMonitor, _env_index
+from lerobot_bgr.recovery import IntervalRecovery, RetractRecovery
+from lerobot_bgr.skew import AvoidanceMemory, skew_select_batched
+from lerobot_bgr.telemetry import StepRecord
+
+Mode = Literal["base", "interval", "bgr_no_skew", "bgr"]
+MODES: tuple[str, ...] = ("base", "interval", "bgr_no_skew", "bgr")
+
+
+class BGRController:
+    """Per-env trial-and-error state: trigger rule, recovery, avoidance set, recovery count."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        trigger: ProgressMonitor | IntervalRecovery | None,
+        recovery: RetractRecovery | None,
+        avoid_dim: int,
+        skew: bool,
+        max_recoveries: int | None = 20,
+    ) -> None:
+        if trigger is not None:
+            if trigger.num_envs != num_envs:
+                raise ValueError(f"trigger was built for {trigger.num_envs} envs, controller for {num_envs}")
+            if recovery is None:
+                raise ValueError("a trigger rule needs a recovery to run when it fires")
+        if recovery is not None and recovery.num_envs != num_envs:
+            raise ValueError(f"recovery was built for {recovery.num_envs} envs, controller for {num_envs}")
+        if skew and not isinstance(trigger, ProgressMonitor):
+            raise ValueError("skewing needs a ProgressMonitor trigger: only detected failures are remembered")
+        if max_recoveries is not None and max_recoveries < 0:
+            raise ValueError(f"max_recoveries must be >= 0 or None, got {max_recoveries}")
+        self.num_envs = num_envs
+        self.trigger, self.recovery, self.skew = trigger, recovery, skew
+        self.max_recoveries = max_recoveries
+        self.memory = AvoidanceMemory(num_envs, avoid_dim, capacity=max(1, min(max_recoveries or 8, 32)))
+        self.recoveries = torch.zeros(num_envs, dtype=torch.long)
+        self.trigger_steps: list[list[int]] = [[] for _ in range(num_envs)]
+        self._step = torch.zeros(num_envs, dtype=torch.long)
+
+    @classmethod
+    def from_mode(
+        cls,
+        mode: Mode,
+        num_envs: int,
+        *,
+        avoid_dim: int,
+        recovery: RetractRecovery | None,
+        monitor_kwargs: dict | None = None,
+        interval_steps: int | None = None,
+        max_recoveries: int | None = 20,
+    ) -> BGRController:
+        """The four methods of the paper's comparison, through one code path."""
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
+        trigger: ProgressMonitor | IntervalRecovery | None = None
+        if mode == "interval":
+            if interval_steps is None:
+                raise ValueError("mode 'interval' needs interval_steps")
+            trigger = IntervalRecovery(interval_steps, num_envs)
+        elif mode in ("bgr", "bgr_no_skew"):
+            if monitor_kwargs is None or "expected_progress_per_step" not in monitor_kwargs:
+                raise ValueError(f"mode {mode!r} needs monitor_kwargs with expected_progress_per_step")
+            trigger = ProgressMonitor(num_envs=num_envs, **monitor_kwargs)
+        return cls(
+            num_envs,
+            trigger=trigger,
+            recovery=recovery if trigger is not None else None,
+            avoid_dim=avoid_dim,
+            skew=mode == "bgr",
+            max_recoveries=max_recoveries,
+        )
+
+    @property
+    def needs_values(self) -> bool:
+        """Whether :meth:`observe` reads value distributions (so the value head must run)."""
+        return isinstance(self.trigger, ProgressMonitor)
+
+    @property
+    def recovering(self) -> Tensor:
+        if self.recovery is None:
+            return torch.zeros(self.num_envs, dtype=torch.bool)
+        return self.recovery.active
+
+    def reset(self, env_ids=None) -> None:
+        """A new episode for the listed envs: empty avoidance sets, counters, history and recoveries."""
+        ids = _env_index(env_ids, self.num_envs, self.recoveries.device)
+        if self.trigger is not None:
+            self.trigger.reset(ids)
+        if self.recovery is not None:
+            self.recovery.cancel(ids)
+        self.memory.reset(ids)
+        self.recoveries[ids] = 0
+        self._step[ids] = 0
+        for i in ids.tolist():
+            self.trigger_steps[i] = []
+
+    def observe(
+        self,
+        value_probs: Tensor | None,
+        avoid_points: Tensor,
+        eef_pos: Tensor,
+        eef_rot: Tensor | None = None,
+        gripper_closed: Tensor | None = None,
+    ) -> Tensor:
+        """Lines 6-10 for one control step of every env; returns ``[num_envs]`` bool, triggered now.
+
+        Envs that are recovering or out of recovery budget are not judged. On a trigger the env's
+        avoidance point is stored (full BGR only) and its recovery is planned from the current pose.
+        """
+        triggered = torch.zeros(self.num_envs, dtype=torch.bool)
+        if self.trigger is not None:
+            judged = ~self.recovering
+            if self.max_recoveries is not None:
+                judged &= self.recoveries < self.max_recoveries
+            if self.needs_values and value_probs is None:
+                raise ValueError("this controller's trigger is a ProgressMonitor: value_probs is required")
+            triggered = self.trigger.update(value_probs, active=judged).cpu()
+            ids = triggered.nonzero().flatten()
+            if ids.numel():
+                if self.skew:
+                    self.memory.add(ids, torch.as_tensor(avoid_points)[ids])
+                self.recovery.start(
+                    ids,
+                    torch.as_tensor(eef_pos)[ids],
+                    None if eef_rot is None else torch.as_tensor(eef_rot)[ids],
+                    None if gripper_closed is None else torch.as_tensor(gripper_closed)[ids],
+                )
+                self.recoveries[ids] += 1
+                for i in ids.tolist():
+                    self.trigger_steps[i].append(int(self._step[i]))
+        self._step += 1
+        return triggered
+
+    def recovery_actions(self, env_ids) -> Tensor:
+        """Next raw recovery action of each listed (recovering) env."""
+        return self.recovery.next_action(env_ids)
+
+    def num_samples_for(self, env_ids, num_samples: int) -> Tensor:
+        """How many chunks each listed env should sample: N once it has a failure to avoid, else 1."""
+        ids = _env_index(env_ids, self.num_envs, self.recoveries.device)
+        if not self.skew:
+            return torch.ones(ids.numel(), dtype=torch.long)
+        return torch.where(self.memory.counts[ids] > 0, num_samples, 1)
+
+    def choose(self, env_ids, candidates: Tensor) -> tuple[Tensor, Tensor]:
+        """Line 4 for the listed envs: ``candidates[n, N, H, avoid_dim]`` -> (index[n], clearance[n])."""
+        ids = _env_index(env_ids, self.num_envs, self.recoveries.device)
+        if candidates.shape[0] != ids.numel():
+            raise ValueError(f"candidates hold {candidates.shape[0]} envs, {ids.numel()} env ids given")
+        points, mask = self.memory.points[ids], self.memory.mask[ids]
+        return skew_select_batched(candidates, points.to(candidates), mask.to(candidates.device))
+
+    def records(
+        self, chosen: Tensor | None = None, clearance: Tensor | None = None, triggered=None
+    ) -> list[StepRecord]:
+        """Telemetry for the step just observed, one record per env (see :class:`StepRecord`)."""
+        mon = self.trigger if isinstance(self.trigger, ProgressMonitor) else None
+        out = []
+        for i in range(self.num_envs):
+            out.append(
+                StepRecord(
+                    env_index=i,
+                    step=int(self._step[i]) - 1,
+                    value_mean=float(mon.last_value_mean[i]) if mon else float("nan"),
+                    delta_upper_bound=float(mon.last_upper_bound[i]) if mon else float("nan"),
+                    threshold=float(mon.threshold[i]) if mon else float("nan"),
+                    triggered=bool(triggered[i]) if triggered is not None else False,
+                    recovering=bool(self.recovering[i]),
+                    chosen_candidate=int(chosen[i]) if chosen is not None and chosen[i] >= 0 else -1,
+                    min_distance=float(clearance[i]) if clearance is not None else float("nan"),
+                    num_avoid=int(self.memory.counts[i]),
+                )
+            )
+        return out

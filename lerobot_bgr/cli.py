@@ -1,0 +1,48 @@
+"""The ``lerobot-bgr`` console script: what LeRobot's own CLIs don't cover.
+
+Training and evaluation go through ``lerobot-train`` / ``lerobot-eval`` with ``--policy.type=bgr_value``
+or ``bgr``; this tool adds the demo, data collection, value-head reports and the benchmark.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand -> (module with add_arguments/run, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("lerobot_bgr.demo", "Algorithm 1 on a synthetic point world: four methods on matched seeds, with plots"),
+    "value-report": (
+        "lerobot_policy_bgr.value_report",
+        "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",
+    ),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """All subcommands are listed; only ``command``'s module is imported (LeRobot is slow to import)."""
+    parser = argparse.ArgumentParser(prog="lerobot-bgr", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module)
+        if name == command:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command if command in SUBCOMMANDS else None)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    importlib.import_module(args._module).run(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

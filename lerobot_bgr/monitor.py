@@ -1,0 +1,143 @@
+"""Strategy evaluation: the k-step progress test of Section 3.3, batched over envs."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from lerobot_bgr.progress import expected_progress, progress_upper_bound, validate_distribution
+
+
+def _env_index(env_ids, num_envs: int, device) -> Tensor:
+    if env_ids is None:
+        return torch.arange(num_envs, device=device)
+    ids = torch.as_tensor(env_ids, device=device)
+    if ids.dtype == torch.bool:
+        if ids.shape != (num_envs,):
+            raise ValueError(f"boolean env mask must have shape ({num_envs},), got {tuple(ids.shape)}")
+        return ids.nonzero().flatten()
+    ids = ids.long().flatten()
+    if ids.numel() and (ids.min() < 0 or ids.max() >= num_envs):
+        raise ValueError(f"env ids must lie in [0, {num_envs}), got {ids.tolist()}")
+    return ids
+
+
+class ProgressMonitor:
+    """Flags a strategy as failing when the value head is confident progress fell short.
+
+    Per env it keeps the value distributions of the current attempt in a ring buffer of ``k + 1`` entries.
+    Once it holds the distribution from ``k`` steps ago, it triggers iff
+
+        ``progress_upper_bound(p_t, p_{t-k}, n_std) < progress_ratio * k * expected_progress_per_step``
+
+    i.e. even the optimistic end (mean + n_std std) of the delta distribution stays below the progress an
+    expert makes in ``k`` steps (the paper's Eq. progress with gamma = 1, r = -1; appendix "Implementing
+    Progress Evaluation": k = 20, n_std = 2). After a trigger that env's history restarts: the next attempt
+    is judged only on its own states.
+
+    ``expected_progress_per_step`` is a float or a tensor of one value per env (e.g. per-task demo length).
+    ``progress_ratio`` scales the threshold; the paper uses 1.
+    """
+
+    def __init__(
+        self,
+        *,
+        expected_progress_per_step: float | Tensor,
+        k: int = 20,
+        n_std: float = 2.0,
+        num_envs: int = 1,
+        progress_ratio: float = 1.0,
+        num_bins: int | None = None,
+    ) -> None:
+        if not isinstance(k, int) or k < 1:
+            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if not math.isfinite(n_std) or n_std < 0:
+            raise ValueError(f"n_std must be a finite number >= 0, got {n_std}")
+        if not math.isfinite(progress_ratio) or progress_ratio <= 0:
+            raise ValueError(f"progress_ratio must be a finite number > 0, got {progress_ratio}")
+        rate = torch.as_tensor(expected_progress_per_step, dtype=torch.float64).flatten()
+        if rate.numel() not in (1, num_envs):
+            raise ValueError(
+                f"expected_progress_per_step must be a scalar or hold one value per env ({num_envs}), "
+                f"got {rate.numel()} values"
+            )
+        if torch.isnan(rate).any() or (rate <= 0).any() or (rate > 1).any():
+            raise ValueError(f"expected_progress_per_step must lie in (0, 1], got {rate.tolist()}")
+        self.k = k
+        self.n_std = float(n_std)
+        self.num_envs = num_envs
+        self.progress_ratio = float(progress_ratio)
+        self.expected_progress_per_step = rate.expand(num_envs).clone()
+        self.num_bins = num_bins
+        self._history: Tensor | None = None  # [num_envs, k + 1, B], allocated on first update
+        self._count = torch.zeros(num_envs, dtype=torch.long)
+        self.last_upper_bound = torch.full((num_envs,), float("nan"))
+        self.last_value_mean = torch.full((num_envs,), float("nan"))
+
+    @property
+    def threshold(self) -> Tensor:
+        """Progress expected over ``k`` steps, per env; a trigger needs the upper bound below it."""
+        return (self.progress_ratio * self.k * self.expected_progress_per_step).float()
+
+    @property
+    def steps_in_attempt(self) -> Tensor:
+        """How many distributions each env's current attempt holds."""
+        return self._count.clone()
+
+    def update(self, p: Tensor, active: Tensor | None = None) -> Tensor:
+        """Push one value distribution per env; returns which envs triggered at this step.
+
+        ``active`` (bool ``[num_envs]``) leaves the other envs untouched, e.g. those that are recovering.
+        """
+        if not isinstance(p, Tensor) or p.ndim != 2:
+            raise ValueError(f"p must be a [num_envs, num_bins] tensor, got {getattr(p, 'shape', type(p))}")
+        if p.shape[0] != self.num_envs:
+            raise ValueError(f"p holds {p.shape[0]} envs, the monitor was built for num_envs={self.num_envs}")
+        if self.num_bins is not None and p.shape[1] != self.num_bins:
+            raise ValueError(f"p has {p.shape[1]} bins, the monitor expects num_bins={self.num_bins}")
+        validate_distribution(p, "p")
+        if self._history is None or self._history.device != p.device or self._history.dtype != p.dtype:
+            self._history = torch.zeros(self.num_envs, self.k + 1, p.shape[1], dtype=p.dtype, device=p.device)
+            self._count = self._count.to(p.device)
+            self.last_upper_bound = self.last_upper_bound.to(p.device)
+            self.last_value_mean = self.last_value_mean.to(p.device)
+        elif self._history.shape[-1] != p.shape[1]:
+            raise ValueError(f"p has {p.shape[1]} bins, earlier updates had {self._history.shape[-1]}")
+        if active is None:
+            active = torch.ones(self.num_envs, dtype=torch.bool, device=p.device)
+        else:
+            active = torch.as_tensor(active, dtype=torch.bool, device=p.device)
+            if active.shape != (self.num_envs,):
+                raise ValueError(f"active must have shape ({self.num_envs},), got {tuple(active.shape)}")
+
+        # envs not judged this step (e.g. recovering) report NaN rather than a stale reading
+        self.last_upper_bound[~active] = float("nan")
+        self.last_value_mean[~active] = float("nan")
+        envs = active.nonzero().flatten()
+        slots = self._count[envs] % (self.k + 1)
+        self._history[envs, slots] = p[envs]
+        self._count[envs] += 1
+        self.last_value_mean[envs] = expected_progress(p[envs]).to(self.last_value_mean.dtype)
+
+        ready = active & (self._count > self.k)
+        triggered = torch.zeros(self.num_envs, dtype=torch.bool, device=p.device)
+        self.last_upper_bound[active] = float("nan")
+        if ready.any():
+            r = ready.nonzero().flatten()
+            past = self._history[r, self._count[r] % (self.k + 1)]
+            ub = progress_upper_bound(p[r], past, self.n_std)
+            self.last_upper_bound[r] = ub.to(self.last_upper_bound.dtype)
+            triggered[r] = ub < self.threshold.to(p.device)[r].to(ub.dtype)
+        self._count[triggered] = 0
+        return triggered
+
+    def reset(self, env_ids=None) -> None:
+        """Forget the history of the given envs (all when ``None``): a new episode or attempt begins."""
+        ids = _env_index(env_ids, self.num_envs, self._count.device)
+        self._count[ids] = 0
+        self.last_upper_bound[ids] = float("nan")
+        self.last_value_mean[ids] = float("nan")

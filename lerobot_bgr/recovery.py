@@ -1,0 +1,210 @@
+"""Recovery primitives and the interval-recovery baseline, per env and batched.
+
+The paper leaves the recovery open ("as simple as lifting the end-effector away from the object",
+Section 3.4). :class:`RetractRecovery` is that retract: open the gripper, lift, go to a home pose, all as
+absolute end-effector targets in the env's raw action space.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from lerobot_bgr.monitor import _env_index
+from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """Where the parts of an absolute end-effector action live: ``[pos(3), rotvec(3), gripper]`` by default."""
+
+    action_dim: int = 7
+    position: tuple[int, int] = (0, 3)
+    rotation: tuple[int, int] | None = (3, 6)
+    gripper: int | None = 6
+    gripper_open: float = -1.0
+
+    def __post_init__(self) -> None:
+        spans = [self.position] + ([self.rotation] if self.rotation else [])
+        for lo, hi in spans:
+            if not 0 <= lo < hi <= self.action_dim:
+                raise ValueError(f"slice ({lo}, {hi}) is out of range for action_dim={self.action_dim}")
+        if self.position[1] - self.position[0] != 3:
+            raise ValueError(f"position must span 3 dims (x, y, z), got {self.position}")
+        if self.rotation is not None and self.rotation[1] - self.rotation[0] != 3:
+            raise ValueError(f"rotation must span 3 dims (axis-angle), got {self.rotation}")
+        if self.gripper is not None and not 0 <= self.gripper < self.action_dim:
+            raise ValueError(f"gripper index {self.gripper} is out of range for action_dim={self.action_dim}")
+
+
+class RetractRecovery:
+    """Open, lift by ``lift_height``, then move to the home pose over ``home_steps``; per env.
+
+    ``home_position`` / ``home_rotation`` (axis-angle) of ``None`` keep the lifted position / current
+    orientation. Phases run in order: ``open_steps`` (only for envs whose gripper is closed), ``lift_steps``,
+    ``home_steps``, ``settle_steps`` holding the home pose.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        layout: ActionLayout | None = None,
+        *,
+        lift_height: float = 0.10,
+        home_position: Sequence[float] | None = None,
+        home_rotation: Sequence[float] | None = None,
+        open_steps: int = 5,
+        lift_steps: int = 15,
+        home_steps: int = 20,
+        settle_steps: int = 5,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        for name, value in [("open_steps", open_steps), ("settle_steps", settle_steps)]:
+            if value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        for name, value in [("lift_steps", lift_steps), ("home_steps", home_steps)]:
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if lift_height < 0:
+            raise ValueError(f"lift_height must be >= 0, got {lift_height}")
+        self.layout = layout or ActionLayout()
+        if home_rotation is not None and self.layout.rotation is None:
+            raise ValueError("home_rotation given but the action layout has no rotation dims")
+        self.num_envs = num_envs
+        self.lift_height = float(lift_height)
+        self.home_position = None if home_position is None else torch.as_tensor(home_position, dtype=torch.float32)
+        self.home_rotation = None if home_rotation is None else torch.as_tensor(home_rotation, dtype=torch.float32)
+        for name, v in [("home_position", self.home_position), ("home_rotation", self.home_rotation)]:
+            if v is not None and v.shape != (3,):
+                raise ValueError(f"{name} must have 3 values, got shape {tuple(v.shape)}")
+        self.open_steps, self.lift_steps = open_steps, lift_steps
+        self.home_steps, self.settle_steps = home_steps, settle_steps
+        self.max_len = open_steps + lift_steps + home_steps + settle_steps
+        self._plan = torch.zeros(num_envs, self.max_len, self.layout.action_dim)
+        self._length = torch.zeros(num_envs, dtype=torch.long)
+        self._cursor = torch.zeros(num_envs, dtype=torch.long)
+
+    @property
+    def active(self) -> Tensor:
+        """``[num_envs]`` bool: which envs still have recovery actions to execute."""
+        return self._cursor < self._length
+
+    @property
+    def remaining(self) -> Tensor:
+        return self._length - self._cursor
+
+    def start(
+        self, env_ids, eef_pos: Tensor, eef_rot: Tensor | None = None, gripper_closed: Tensor | None = None
+    ) -> None:
+        """Plan the retract of the listed envs from their current pose (``[n, 3]`` each)."""
+        ids = _env_index(env_ids, self.num_envs, self._plan.device)
+        n = ids.numel()
+        eef_pos = torch.as_tensor(eef_pos, dtype=torch.float32).reshape(-1, 3)
+        if eef_pos.shape[0] != n:
+            raise ValueError(f"eef_pos holds {eef_pos.shape[0]} poses for {n} envs")
+        if not torch.isfinite(eef_pos).all():
+            raise ValueError("eef_pos contains NaN or inf")
+        lay = self.layout
+        if lay.rotation is not None:
+            if eef_rot is None:
+                raise ValueError("eef_rot is required: the action layout has rotation dims")
+            eef_rot = torch.as_tensor(eef_rot, dtype=torch.float32).reshape(-1, 3)
+            if eef_rot.shape[0] != n or not torch.isfinite(eef_rot).all():
+                raise ValueError(f"eef_rot must be finite with one rotation vector per env ({n})")
+        closed = (
+            torch.ones(n, dtype=torch.bool)
+            if gripper_closed is None
+            else torch.as_tensor(gripper_closed, dtype=torch.bool).reshape(n)
+        )
+
+        lifted = eef_pos.clone()
+        lifted[:, 2] += self.lift_height
+        home = lifted if self.home_position is None else self.home_position.expand(n, 3)
+
+        def ramp(steps: int) -> Tensor:  # fractions 1/steps .. 1, shape [1, steps, 1]
+            return (torch.arange(1, steps + 1, dtype=torch.float32) / steps).view(1, steps, 1)
+
+        pos = torch.cat(
+            [
+                eef_pos.unsqueeze(1).expand(n, self.open_steps, 3),
+                eef_pos.unsqueeze(1) + ramp(self.lift_steps) * (lifted - eef_pos).unsqueeze(1),
+                lifted.unsqueeze(1) + ramp(self.home_steps) * (home - lifted).unsqueeze(1),
+                home.unsqueeze(1).expand(n, self.settle_steps, 3),
+            ],
+            dim=1,
+        )
+        plan = torch.zeros(n, self.max_len, lay.action_dim)
+        plan[..., lay.position[0] : lay.position[1]] = pos
+        if lay.rotation is not None:
+            rot = eef_rot.unsqueeze(1).expand(n, self.max_len, 3).clone()
+            if self.home_rotation is not None:
+                q0 = rotvec_to_quat(eef_rot).unsqueeze(1)
+                q1 = rotvec_to_quat(self.home_rotation).expand(n, 4).unsqueeze(1)
+                start = self.open_steps + self.lift_steps
+                rot[:, start : start + self.home_steps] = quat_to_rotvec(quat_slerp(q0, q1, ramp(self.home_steps)))
+                rot[:, start + self.home_steps :] = self.home_rotation
+            plan[..., lay.rotation[0] : lay.rotation[1]] = rot
+        if lay.gripper is not None:
+            plan[..., lay.gripper] = lay.gripper_open
+        # envs whose gripper is already open skip the open phase: shift their plan forward
+        skip = (~closed).nonzero().flatten()
+        if skip.numel() and self.open_steps:
+            plan[skip, : self.max_len - self.open_steps] = plan[skip, self.open_steps :].clone()
+        self._plan[ids] = plan
+        self._length[ids] = self.max_len - torch.where(closed, 0, self.open_steps)
+        self._cursor[ids] = 0
+
+    def next_action(self, env_ids=None) -> Tensor:
+        """The next recovery action of each listed env (``[n, action_dim]``); advances their cursors."""
+        ids = _env_index(env_ids, self.num_envs, self._plan.device)
+        if not self.active[ids].all():
+            idle = ids[~self.active[ids]].tolist()
+            raise ValueError(f"envs {idle} are not recovering; call start() first")
+        out = self._plan[ids, self._cursor[ids]]
+        self._cursor[ids] += 1
+        return out
+
+    def cancel(self, env_ids=None) -> None:
+        ids = _env_index(env_ids, self.num_envs, self._plan.device)
+        self._length[ids] = 0
+        self._cursor[ids] = 0
+
+
+class IntervalRecovery:
+    """The paper's interval-recovery baseline: trigger every ``interval`` steps of an attempt, per env.
+
+    The paper tunes ``interval`` as the mean expert episode length plus a buffer (appendix "More Details on
+    Ablations"). Same ``update`` / ``reset`` interface as :class:`~lerobot_bgr.monitor.ProgressMonitor`, so a
+    policy can swap the trigger rule without other changes.
+    """
+
+    def __init__(self, interval: int, num_envs: int = 1) -> None:
+        if not isinstance(interval, int) or interval < 1:
+            raise ValueError(f"interval must be an integer >= 1, got {interval!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.interval, self.num_envs = interval, num_envs
+        self._count = torch.zeros(num_envs, dtype=torch.long)
+
+    @property
+    def steps_in_attempt(self) -> Tensor:
+        return self._count.clone()
+
+    def update(self, p: Tensor | None = None, active: Tensor | None = None) -> Tensor:
+        """Count one step for the active envs; ``p`` (value distributions) is accepted and ignored."""
+        if active is None:
+            active = torch.ones(self.num_envs, dtype=torch.bool)
+        active = torch.as_tensor(active, dtype=torch.bool).cpu()
+        if active.shape != (self.num_envs,):
+            raise ValueError(f"active must have shape ({self.num_envs},), got {tuple(active.shape)}")
+        self._count[active] += 1
+        triggered = active & (self._count >= self.interval)
+        self._count[triggered] = 0
+        return triggered
+
+    def reset(self, env_ids=None) -> None:
+        self._count[_env_index(env_ids, self.num_envs, self._count.device)] = 0

@@ -1,0 +1,129 @@
+"""Non-parametric behaviour skewing (Section 3.4, Eq. skew): best-of-N away from remembered failures."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def _check_finite(x: Tensor, name: str) -> None:
+    if not torch.isfinite(x).all():
+        raise ValueError(f"{name} contains NaN or inf")
+
+
+def candidate_clearance(candidates: Tensor, avoid: Tensor, avoid_mask: Tensor | None = None) -> Tensor:
+    """``min_{t, j} ||avoid_j - candidates[..., i, t, :]||^2`` for every candidate ``i``.
+
+    ``candidates`` is ``[..., N, H, D]`` and ``avoid`` is ``[..., M, D]`` with the same leading dims.
+    ``avoid_mask`` (``[..., M]``, bool) marks which avoidance rows are real; padded rows are ignored.
+    Where an env has no avoidance point the clearance is ``inf``.
+    """
+    if candidates.ndim < 3:
+        raise ValueError(f"candidates must be [..., N, H, D], got shape {tuple(candidates.shape)}")
+    if avoid.ndim != candidates.ndim - 1:
+        raise ValueError(
+            f"avoid must be [..., M, D] with the candidates' leading dims, got {tuple(avoid.shape)} "
+            f"for candidates {tuple(candidates.shape)}"
+        )
+    if avoid.shape[-1] != candidates.shape[-1]:
+        raise ValueError(
+            f"avoidance points have dim {avoid.shape[-1]}, candidate actions have dim {candidates.shape[-1]}"
+        )
+    if avoid.shape[:-2] != candidates.shape[:-3]:
+        raise ValueError(f"leading dims differ: candidates {tuple(candidates.shape)}, avoid {tuple(avoid.shape)}")
+    _check_finite(candidates, "candidates")
+    # [..., N, H, 1, D] - [..., 1, 1, M, D] -> [..., N, H, M]
+    sq = (candidates.unsqueeze(-2) - avoid.unsqueeze(-3).unsqueeze(-3)).pow(2).sum(-1)
+    if avoid_mask is not None:
+        if avoid_mask.shape != avoid.shape[:-1]:
+            raise ValueError(f"avoid_mask must have shape {tuple(avoid.shape[:-1])}, got {tuple(avoid_mask.shape)}")
+        sq = sq.masked_fill(~avoid_mask.unsqueeze(-2).unsqueeze(-2), float("inf"))
+        _check_finite(avoid[avoid_mask], "avoid")
+    else:
+        _check_finite(avoid, "avoid")
+    if sq.shape[-1] == 0:
+        return torch.full(sq.shape[:-2], float("inf"), dtype=candidates.dtype, device=candidates.device)
+    return sq.flatten(-2).amin(-1)
+
+
+def skew_select(candidates: Tensor, avoid: Tensor) -> int:
+    """Eq. (skew): ``argmax_i min_{t, j} ||avoid_j - (a_i)_t||^2`` for ``candidates[N, H, D]``, ``avoid[M, D]``.
+
+    With no avoidance point every candidate is equally good and the first one (index 0) is returned without
+    computing any distance, so an unskewed policy pays nothing. Ties go to the lowest index.
+    """
+    if candidates.ndim != 3:
+        raise ValueError(f"candidates must be [N, H, D], got shape {tuple(candidates.shape)}")
+    if avoid.ndim != 2:
+        raise ValueError(f"avoid must be [M, D], got shape {tuple(avoid.shape)}")
+    if candidates.shape[0] == 0:
+        raise ValueError("candidates must hold at least one action chunk")
+    if avoid.shape[0] == 0:
+        return 0
+    return int(candidate_clearance(candidates, avoid).argmax().item())
+
+
+def skew_select_batched(candidates: Tensor, avoid: Tensor, avoid_mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Per-env :func:`skew_select` for ``candidates[E, N, H, D]`` and padded ``avoid[E, M, D]``.
+
+    Returns ``(index[E], clearance[E])``: the chosen candidate and its min squared distance to the env's
+    avoidance set (``inf`` and index 0 for envs whose set is empty).
+    """
+    if candidates.ndim != 4:
+        raise ValueError(f"candidates must be [E, N, H, D], got shape {tuple(candidates.shape)}")
+    if candidates.shape[1] == 0:
+        raise ValueError("candidates must hold at least one action chunk per env")
+    clearance = candidate_clearance(candidates, avoid, avoid_mask)  # [E, N]
+    best = clearance.argmax(-1)
+    # argmax over an all-inf row already returns 0; keep that explicit for envs with an empty set.
+    if avoid_mask is not None:
+        best = torch.where(avoid_mask.any(-1), best, torch.zeros_like(best))
+    return best, clearance.gather(-1, best.unsqueeze(-1)).squeeze(-1)
+
+
+class AvoidanceMemory:
+    """Per-env set ``S^avoid`` of failure points, padded into one tensor for :func:`skew_select_batched`."""
+
+    def __init__(self, num_envs: int, dim: int, capacity: int = 8, dtype: torch.dtype = torch.float32) -> None:
+        if num_envs < 1 or dim < 1 or capacity < 1:
+            raise ValueError(f"num_envs, dim and capacity must be >= 1, got {num_envs}, {dim}, {capacity}")
+        self.num_envs, self.dim = num_envs, dim
+        self.points = torch.zeros(num_envs, capacity, dim, dtype=dtype)
+        self.counts = torch.zeros(num_envs, dtype=torch.long)
+
+    @property
+    def mask(self) -> Tensor:
+        """``[E, M]`` bool: which rows of :attr:`points` are real."""
+        return torch.arange(self.points.shape[1]) < self.counts.unsqueeze(-1)
+
+    def add(self, env_ids: Tensor, points: Tensor) -> None:
+        """Append one point per listed env (the state at its trigger)."""
+        env_ids = torch.as_tensor(env_ids, dtype=torch.long).flatten()
+        points = torch.as_tensor(points, dtype=self.points.dtype).reshape(-1, self.dim)
+        if env_ids.numel() != points.shape[0]:
+            raise ValueError(f"got {env_ids.numel()} env ids but {points.shape[0]} points")
+        _check_finite(points, "avoidance points")
+        if env_ids.numel() == 0:
+            return
+        if env_ids.min() < 0 or env_ids.max() >= self.num_envs:
+            raise ValueError(f"env ids must lie in [0, {self.num_envs}), got {env_ids.tolist()}")
+        if env_ids.unique().numel() != env_ids.numel():
+            raise ValueError(f"env ids must be distinct within one add, got {env_ids.tolist()}")
+        needed = int(self.counts[env_ids].max()) + 1
+        if needed > self.points.shape[1]:
+            grown = torch.zeros(self.num_envs, max(needed, 2 * self.points.shape[1]), self.dim, dtype=self.points.dtype)
+            grown[:, : self.points.shape[1]] = self.points
+            self.points = grown
+        self.points[env_ids, self.counts[env_ids]] = points
+        self.counts[env_ids] += 1
+
+    def env_points(self, env_id: int) -> Tensor:
+        """The avoidance points of one env, ``[M_e, D]``."""
+        return self.points[env_id, : self.counts[env_id]]
+
+    def reset(self, env_ids=None) -> None:
+        """Empty the sets of the given envs (all when ``None``), e.g. at a new episode."""
+        if env_ids is None:
+            self.counts.zero_()
+        else:
+            self.counts[torch.as_tensor(env_ids, dtype=torch.long)] = 0

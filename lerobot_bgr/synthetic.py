@@ -1,0 +1,175 @@
+"""A HiP-MDP in miniature to exercise Algorithm 1 without models or a simulator.
+
+A point robot starts at home and must reach one of four goals; the hidden parameter ``z`` is which goals are
+blocked by an invisible wall (the CaddyGrasp idea). A stand-in "diffusion policy" samples a straight chunk
+towards a goal: uniformly from home (diverse strategies), committed to the goal it is heading for once away
+from home (as a state-conditioned policy is). A stand-in "value head" returns a discretised Gaussian around
+the true progress. Everything is seeded, so methods can be compared on matched pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from lerobot_bgr.algorithm import BGRController, Mode
+from lerobot_bgr.recovery import ActionLayout, RetractRecovery
+from lerobot_bgr.telemetry import StepRecord
+
+
+@dataclass
+class PointWorld:
+    """Geometry and stand-in models of the toy task."""
+
+    num_goals: int = 4
+    num_blocked: int = 3
+    step_size: float = 0.025  # an expert needs 1 / step_size = 40 steps
+    wall_radius: float = 0.6  # blocked rays stop the robot at this distance from home
+    chunk: int = 8
+    commit: float = 12.0  # how strongly a chunk keeps the current heading once away from home
+    value_std_bins: float = 1.5
+    num_bins: int = 50
+
+    @property
+    def goals(self) -> Tensor:
+        ang = torch.arange(self.num_goals) * 2 * math.pi / self.num_goals + math.pi / 4
+        return torch.stack([ang.cos(), ang.sin()], -1)
+
+    @property
+    def expert_length(self) -> int:
+        return round(1 / self.step_size)
+
+    def sample_blocked(self, gen: torch.Generator) -> Tensor:
+        """Hidden parameter z: a bool mask of blocked goals (never all of them)."""
+        blocked = torch.zeros(self.num_goals, dtype=torch.bool)
+        blocked[torch.randperm(self.num_goals, generator=gen)[: self.num_blocked]] = True
+        return blocked
+
+    def sample_chunks(self, pos: Tensor, n: int, gen: torch.Generator) -> Tensor:
+        """``n`` candidate chunks ``[n, H, 2]`` of absolute positions from ``pos``."""
+        r = pos.norm()
+        if r < 0.05:
+            probs = torch.full((self.num_goals,), 1 / self.num_goals)
+        else:
+            cos = (self.goals @ (pos / r)).clamp(-1, 1)
+            probs = torch.softmax(self.commit * r * cos, 0)
+        g = torch.multinomial(probs, n, replacement=True, generator=gen)
+        direction = self.goals[g] - pos
+        dist = direction.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        steps = torch.arange(1, self.chunk + 1).view(1, -1, 1) * self.step_size
+        travel = torch.minimum(steps, dist.unsqueeze(1))
+        jitter = 0.004 * torch.randn(n, self.chunk, 2, generator=gen)
+        return pos + travel * (direction / dist).unsqueeze(1) + jitter
+
+    def move(self, pos: Tensor, target: Tensor, blocked: Tensor) -> Tensor:
+        """Track ``target`` but stop at the invisible wall on blocked goals' rays."""
+        new = target.clone()
+        r = new.norm()
+        if r > self.wall_radius:
+            cos = self.goals @ (new / r)
+            nearest = int(cos.argmax())
+            if blocked[nearest] and cos[nearest] > math.cos(math.pi / self.num_goals):
+                new = new / r * self.wall_radius
+        return new
+
+    def progress(self, pos: Tensor) -> float:
+        return float((1 - (self.goals - pos).norm(dim=-1).min()).clamp(0, 1))
+
+    def success(self, pos: Tensor, blocked: Tensor) -> bool:
+        d = (self.goals - pos).norm(dim=-1)
+        i = int(d.argmin())
+        return bool(d[i] < 0.05 and not blocked[i])
+
+    def value_distribution(self, pos: Tensor, gen: torch.Generator) -> Tensor:
+        """Stand-in value head: a discretised Gaussian around the true progress, with a little noise."""
+        centre = self.progress(pos) * self.num_bins + 0.3 * float(torch.randn((), generator=gen))
+        idx = torch.arange(self.num_bins) + 0.5
+        logits = -0.5 * ((idx - centre) / self.value_std_bins) ** 2
+        return torch.softmax(logits, 0)
+
+
+@dataclass
+class EpisodeResult:
+    success: bool
+    steps: int
+    recoveries: int
+    trigger_steps: list[int]
+    path: Tensor
+    avoid: Tensor
+    blocked: Tensor
+    records: list[StepRecord] = field(default_factory=list)
+
+
+def run_episode(
+    world: PointWorld,
+    mode: Mode,
+    seed: int,
+    *,
+    horizon: int = 250,
+    k: int = 10,
+    n_std: float = 2.0,
+    num_samples: int = 10,
+    interval_steps: int | None = None,
+) -> EpisodeResult:
+    """One matched-seed episode: the blocked set and the policy's noise depend only on ``seed``."""
+    env_gen = torch.Generator().manual_seed(seed)
+    blocked = world.sample_blocked(env_gen)
+    pol_gen = torch.Generator().manual_seed(10_000 + seed)
+    recovery = RetractRecovery(
+        1,
+        ActionLayout(action_dim=3, rotation=None, gripper=None),
+        lift_height=0.0,
+        home_position=(0.0, 0.0, 0.0),
+        open_steps=0,
+        lift_steps=1,
+        home_steps=12,
+        settle_steps=0,
+    )
+    ctrl = BGRController.from_mode(
+        mode,
+        1,
+        avoid_dim=2,
+        recovery=recovery,
+        monitor_kwargs={"expected_progress_per_step": world.step_size, "k": k, "n_std": n_std},
+        interval_steps=interval_steps or world.expert_length + 20,
+    )
+    pos = torch.zeros(2)
+    queue: list[Tensor] = []
+    path, records = [pos.clone()], []
+
+    def finish(success: bool, steps: int) -> EpisodeResult:
+        return EpisodeResult(
+            success,
+            steps,
+            int(ctrl.recoveries[0]),
+            ctrl.trigger_steps[0],
+            torch.stack(path),
+            ctrl.memory.env_points(0).clone(),
+            blocked,
+            records,
+        )
+
+    for t in range(horizon):
+        chosen = clearance = None
+        if ctrl.recovering[0]:
+            target = ctrl.recovery_actions([0])[0, :2]
+            queue.clear()  # the failed strategy's remaining actions are dropped
+        else:
+            if not queue:
+                n = int(ctrl.num_samples_for([0], num_samples)[0])
+                cands = world.sample_chunks(pos, n, pol_gen)
+                chosen, clearance = ctrl.choose([0], cands.unsqueeze(0))
+                queue = list(cands[int(chosen[0])])
+            target = queue.pop(0)
+        pos = world.move(pos, target, blocked)
+        path.append(pos.clone())
+        if world.success(pos, blocked):
+            return finish(True, t + 1)
+        probs = world.value_distribution(pos, pol_gen).unsqueeze(0) if ctrl.needs_values else None
+        eef = torch.cat([pos, torch.zeros(1)]).unsqueeze(0)
+        triggered = ctrl.observe(probs, pos.unsqueeze(0), eef)
+        records.extend(ctrl.records(chosen, clearance, triggered))
+    return finish(False, horizon)

@@ -1,0 +1,120 @@
+"""ProgressMonitor on synthetic value streams."""
+
+import pytest
+import torch
+from conftest import gaussian_bins
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lerobot_bgr import ProgressMonitor, progress_upper_bound
+
+T = 100  # expert episode length -> expected progress per step 1/T
+
+
+def run_stream(monitor, progress_per_env, std_bins=1.0):
+    """Feed a [steps, num_envs] progress stream; return the [steps, num_envs] trigger matrix."""
+    out = []
+    for row in progress_per_env:
+        out.append(monitor.update(gaussian_bins(row, std_bins)))
+    return torch.stack(out)
+
+
+def test_expert_rate_never_triggers():
+    m = ProgressMonitor(expected_progress_per_step=1 / T, k=20)
+    stream = torch.linspace(0, 1, T).unsqueeze(1)
+    assert not run_stream(m, stream).any()
+
+
+def test_stall_triggers_within_about_k_steps():
+    k, stall_at = 20, 40
+    m = ProgressMonitor(expected_progress_per_step=1 / T, k=k)
+    prog = torch.cat([torch.arange(stall_at) / T, torch.full((100,), (stall_at - 1) / T)]).unsqueeze(1)
+    trig = run_stream(m, prog)[:, 0]
+    first = int(trig.nonzero()[0])
+    assert stall_at <= first <= stall_at + k + 2
+    assert not trig[:stall_at].any()
+
+
+def test_nothing_triggers_before_k_steps_of_history():
+    k = 20
+    m = ProgressMonitor(expected_progress_per_step=1 / T, k=k)
+    trig = run_stream(m, torch.zeros(k, 1))  # totally stalled, but only k distributions
+    assert not trig.any()
+    assert torch.isnan(m.last_upper_bound).all()
+    assert m.update(gaussian_bins([0.0]))[0]  # the (k+1)-th has one from k steps ago
+
+
+def test_history_restarts_after_trigger():
+    k = 5
+    m = ProgressMonitor(expected_progress_per_step=1 / T, k=k)
+    trig = run_stream(m, torch.zeros(3 * (k + 1), 1))[:, 0]
+    assert trig.nonzero().flatten().tolist() == [k, 2 * k + 1, 3 * k + 2]
+    assert m.steps_in_attempt.tolist() == [0]
+
+
+def test_envs_are_independent_and_active_mask():
+    k = 10
+    m = ProgressMonitor(expected_progress_per_step=1 / T, k=k, num_envs=3)
+    for step in range(k + 1):
+        p = gaussian_bins([0.1, step * 0.05, 0.1])
+        trig = m.update(p, active=torch.tensor([True, True, step % 2 == 0]))
+    assert trig.tolist() == [True, False, False]
+    assert m.steps_in_attempt.tolist() == [0, k + 1, 6]
+    m.reset([1])
+    assert m.steps_in_attempt.tolist() == [0, 0, 6]
+
+
+def test_per_env_rates_and_ratio_scale_threshold():
+    m = ProgressMonitor(expected_progress_per_step=torch.tensor([0.01, 0.02]), k=10, num_envs=2, progress_ratio=0.5)
+    torch.testing.assert_close(m.threshold, torch.tensor([0.05, 0.10]))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 6), st.lists(st.floats(0, 1), min_size=1, max_size=30), st.floats(0, 3))
+def test_trigger_matches_brute_force_reference(k, stream, n_std):
+    """Replays the rule by hand: keep a list of the attempt's distributions, restart it at each trigger."""
+    rate = 0.02
+    m = ProgressMonitor(expected_progress_per_step=rate, k=k, n_std=n_std)
+    attempt = []
+    for x in stream:
+        p = gaussian_bins([x], 2.0)
+        got = bool(m.update(p)[0])
+        attempt.append(p)
+        want = False
+        if len(attempt) > k:
+            want = bool(progress_upper_bound(attempt[-1], attempt[-1 - k], n_std)[0] < k * rate)
+        if want:
+            attempt = []
+        assert got == want
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"k": 0}, "k must"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"expected_progress_per_step": 0.0}, r"\(0, 1\]"),
+        ({"expected_progress_per_step": [0.1, 0.1, 0.1], "num_envs": 2}, "one value per env"),
+        ({"n_std": float("nan")}, "n_std"),
+    ],
+)
+def test_bad_construction(kwargs, match):
+    kw = {"expected_progress_per_step": 0.01} | kwargs
+    with pytest.raises(ValueError, match=match):
+        ProgressMonitor(**kw)
+
+
+def test_bad_updates():
+    m = ProgressMonitor(expected_progress_per_step=0.01, k=3, num_envs=2, num_bins=50)
+    with pytest.raises(ValueError, match="num_envs=2"):
+        m.update(gaussian_bins([0.1, 0.2, 0.3]))
+    with pytest.raises(ValueError, match="num_bins=50"):
+        m.update(torch.full((2, 10), 0.1))
+    bad = gaussian_bins([0.1, 0.2])
+    bad[1, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        m.update(bad)
+    with pytest.raises(ValueError, match="sum to 1"):
+        m.update(gaussian_bins([0.1, 0.2]) * 2)
+    with pytest.raises(ValueError, match="num_envs, num_bins"):
+        m.update(gaussian_bins([0.1])[0])
