@@ -1,6 +1,11 @@
 """LeRobot plugin registration for BGR.
 
 LeRobot imports this module at start-up because the distribution is named ``lerobot_policy_bgr``; importing
-it registers the plugin's policy types and env types with LeRobot's config registries. The method itself
-lives in :mod:`lerobot_bgr`.
+it registers the plugin's policy types with LeRobot's config registry (``--policy.type=bgr_value``). The
+method itself lives in :mod:`lerobot_bgr`; each policy type is a LeRobot configuration/modeling/processor
+triple in its own subpackage.
 """
+
+from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+
+__all__ = ["BGRValueConfig"]

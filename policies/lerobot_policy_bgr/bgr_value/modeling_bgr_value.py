@@ -1,0 +1,199 @@
+"""The BGR value head: progress as a categorical distribution, trained on expert demos."""
+
+from __future__ import annotations
+
+import statistics
+from collections import defaultdict
+
+import torch
+import torchvision
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor, nn
+
+from lerobot_bgr.progress import bin_centers, progress_to_bin, soft_bin_targets
+from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+
+
+def _groupnorm_instead_of_batchnorm(module: nn.Module) -> None:
+    """BatchNorm statistics are unreliable with small CPU batches; GroupNorm has none."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d):
+            setattr(module, name, nn.GroupNorm(max(1, child.num_features // 16), child.num_features))
+        else:
+            _groupnorm_instead_of_batchnorm(child)
+
+
+class CameraEncoder(nn.Module):
+    """One ResNet per camera (as in the paper), average-pooled and projected."""
+
+    def __init__(self, config: BGRValueConfig) -> None:
+        super().__init__()
+        net = getattr(torchvision.models, config.vision_backbone)(weights=config.pretrained_backbone_weights)
+        if not hasattr(net, "fc"):
+            raise ValueError(f"vision_backbone {config.vision_backbone!r} is not a torchvision ResNet")
+        in_dim = net.fc.in_features
+        self.backbone = nn.Sequential(*list(net.children())[:-2])  # drop avgpool and fc
+        if config.use_group_norm:
+            _groupnorm_instead_of_batchnorm(self.backbone)
+        self.resize = torchvision.transforms.Resize(config.resize_shape) if config.resize_shape else None
+        self.pool = nn.AdaptiveAvgPool2d(1)
+        self.proj = nn.Sequential(nn.Linear(in_dim, config.image_feature_dim), nn.ReLU())
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.resize is not None:
+            x = self.resize(x)
+        return self.proj(self.pool(self.backbone(x)).flatten(1))
+
+
+def episode_tables(dataset_meta) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
+    """(first global index, length) per episode index, and the episode lengths of each task."""
+    eps = dataset_meta.episodes
+    ep_idx = [int(i) for i in eps["episode_index"]]
+    size = max(ep_idx) + 1
+    start = torch.full((size,), -1, dtype=torch.long)
+    length = torch.zeros(size, dtype=torch.long)
+    start[ep_idx] = torch.as_tensor([int(v) for v in eps["dataset_from_index"]])
+    length[ep_idx] = torch.as_tensor([int(v) for v in eps["length"]])
+    by_task: dict[str, list[int]] = defaultdict(list)
+    tasks = eps["tasks"] if "tasks" in eps.column_names else [[] for _ in ep_idx]
+    for n, ts in zip(length[ep_idx].tolist(), tasks, strict=True):
+        for t in ts or []:
+            by_task[t].append(n)
+    return start, length, dict(by_task)
+
+
+class BGRValuePolicy(PreTrainedPolicy):
+    """Value head ``V_phi`` of Bellman-Guided Retrials (BGR).
+
+    Paper: "To Err is Robotic: Rapid Value-Based Trial-and-Error during Deployment" (Sections 3.2, 5;
+    appendix "Value Function"). It predicts task progress ``t / (T - 1)`` of a demo frame as a distribution
+    over ``num_bins`` bins (bin convention in :mod:`lerobot_bgr.progress`). Targets come from the dataset's own
+    episode metadata (``index`` minus the episode's first index, over its length), so no extra column is
+    needed. It is not an action policy: ``select_action`` raises; the ``bgr`` policy queries
+    :meth:`predict_value_distribution`.
+    """
+
+    config_class = BGRValueConfig
+    name = "bgr_value"
+
+    def __init__(self, config: BGRValueConfig, dataset_stats=None, dataset_meta=None, **kwargs) -> None:
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.encoders = nn.ModuleDict({k.replace(".", "_"): CameraEncoder(config) for k in config.value_image_keys})
+        feats = config.input_features
+        state_dim = sum(int(feats[k].shape[0]) for k in config.value_state_keys)
+        dims = [len(self.encoders) * config.image_feature_dim + state_dim, *config.hidden_dims]
+        layers: list[nn.Module] = []
+        for a, b in zip(dims[:-1], dims[1:], strict=True):
+            layers += [nn.Linear(a, b), nn.ReLU(), nn.Dropout(config.dropout)]
+        self.head = nn.Sequential(*layers, nn.Linear(dims[-1], config.num_bins))
+        # Episode tables for progress targets: training-time only, rebuilt from the dataset, never saved.
+        self.register_buffer("_episode_start", torch.zeros(0, dtype=torch.long), persistent=False)
+        self.register_buffer("_episode_length", torch.zeros(0, dtype=torch.long), persistent=False)
+        if dataset_meta is not None:
+            self.set_dataset_meta(dataset_meta)
+
+    def set_dataset_meta(self, dataset_meta) -> None:
+        """Read episode boundaries (for targets) and record demo-length statistics in the config."""
+        start, length, by_task = episode_tables(dataset_meta)
+        self._episode_start = start.to(self._episode_start.device)
+        self._episode_length = length.to(self._episode_length.device)
+        lengths = length[start >= 0].tolist()
+        if not lengths:
+            raise ValueError("the dataset has no episodes to learn progress from")
+        self.config.episode_length_mean = float(statistics.fmean(lengths))
+        self.config.episode_length_median = float(statistics.median(lengths))
+        self.config.episode_length_by_task = {t: float(statistics.fmean(v)) for t, v in sorted(by_task.items())}
+
+    # ----------------------------------------------------------------------------------------------- inputs
+    def _check_keys(self, batch: dict[str, Tensor]) -> None:
+        needed = self.config.value_image_keys + self.config.value_state_keys
+        missing = [k for k in needed if k not in batch]
+        if missing:
+            present = sorted(k for k in batch if k.startswith("observation."))
+            raise ValueError(f"bgr_value is missing input keys {missing}; the batch has {present}")
+
+    def _logits(self, batch: dict[str, Tensor]) -> Tensor:
+        self._check_keys(batch)
+        parts = []
+        for key in self.config.value_image_keys:
+            img = batch[key]
+            if img.ndim != 4:
+                raise ValueError(f"{key} must be a (B, C, H, W) batch, got shape {tuple(img.shape)}")
+            expected = tuple(self.config.image_features[key].shape)
+            if tuple(img.shape[1:]) != expected:
+                raise ValueError(f"{key} has shape {tuple(img.shape[1:])} per item, the head was built for {expected}")
+            parts.append(self.encoders[key.replace(".", "_")](img))
+        for key in self.config.value_state_keys:
+            x = batch[key]
+            if x.ndim != 2:
+                raise ValueError(f"{key} must be a (B, D) batch, got shape {tuple(x.shape)}")
+            parts.append(x)
+        return self.head(torch.cat(parts, dim=-1))
+
+    def predict_value_distribution(self, batch: dict[str, Tensor]) -> Tensor:
+        """``[B, num_bins]`` progress probabilities for a preprocessed (normalised) batch."""
+        return torch.softmax(self._logits(batch), dim=-1)
+
+    def expected_progress(self, batch: dict[str, Tensor]) -> Tensor:
+        """``[B]`` mean progress under :meth:`predict_value_distribution` (bin centres)."""
+        p = self.predict_value_distribution(batch)
+        return p @ bin_centers(self.config.num_bins, p.dtype, p.device)
+
+    # -------------------------------------------------------------------------------------------- training
+    def progress_targets(self, batch: dict[str, Tensor]) -> Tensor:
+        """Progress ``t / (T - 1)`` of each frame in its episode (``1`` at the final, success, frame)."""
+        if "index" not in batch or "episode_index" not in batch:
+            raise ValueError(
+                "bgr_value training needs the dataset's 'index' and 'episode_index' in the batch "
+                f"(LeRobotDataset provides them); got keys {sorted(batch)}"
+            )
+        if self._episode_length.numel() == 0:
+            raise ValueError("bgr_value was built without dataset metadata, so it cannot compute progress targets")
+        idx = batch["index"].long().flatten().to(self._episode_start.device)
+        ep = batch["episode_index"].long().flatten().to(self._episode_start.device)
+        if (ep < 0).any() or (ep >= self._episode_start.numel()).any() or (self._episode_start[ep] < 0).any():
+            raise ValueError(f"episode indices {ep.unique().tolist()} are not in the dataset metadata")
+        t = idx - self._episode_start[ep]
+        length = self._episode_length[ep]
+        if (t < 0).any() or (t >= length).any():
+            raise ValueError("frame indices fall outside their episodes: dataset metadata and batch disagree")
+        return t.float() / (length - 1).clamp_min(1).float()
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        logits = self._logits(batch)
+        progress = self.progress_targets(batch).to(logits.device)
+        num_bins = self.config.num_bins
+        if self.config.soft_targets:
+            target = soft_bin_targets(progress, num_bins).to(logits.dtype)
+        else:
+            target = nn.functional.one_hot(progress_to_bin(progress, num_bins), num_bins).to(logits.dtype)
+        logp = torch.log_softmax(logits, dim=-1)
+        per_item = -(target * logp).sum(-1)
+        with torch.no_grad():
+            p = logp.exp()
+            mean = p @ bin_centers(num_bins, p.dtype, p.device)
+            info = {
+                "mae_progress": (mean - progress).abs().mean().item(),
+                "bin_acc": (p.argmax(-1) == progress_to_bin(progress, num_bins)).float().mean().item(),
+            }
+        if reduction == "none":
+            return per_item, info
+        return per_item.mean(), info
+
+    # ---------------------------------------------------------------------------------- policy interface
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Stateless: nothing to reset between episodes."""
+
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        raise NotImplementedError(
+            "bgr_value is a value head, not an action policy: use it as --policy.value_policy_path of a "
+            "'bgr' policy, or call predict_value_distribution()"
+        )
+
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        return self.predict_action_chunk(batch)

@@ -1,0 +1,207 @@
+"""``lerobot-bgr value-report``: check a trained value head on recorded episodes before touching a robot.
+
+For held-out (successful) demo episodes it plots the predicted progress distribution over time against the
+true progress (the paper's value-demo figure), prints calibration numbers, and replays
+:class:`~lerobot_bgr.ProgressMonitor` with the deployment defaults: any trigger on a successful demo is a
+false trigger.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from lerobot_bgr import ProgressMonitor, bin_centers, progress_to_bin
+
+REQUIRED_FILES = ("config.json", "model.safetensors", "policy_preprocessor.json")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--value-path", type=Path, required=True, help="bgr_value checkpoint (pretrained_model dir)")
+    parser.add_argument("--repo-id", required=True, help="dataset repo id (any name with --root)")
+    parser.add_argument("--root", type=Path, default=None, help="local dataset root (no hub access needed)")
+    parser.add_argument("--episodes", type=int, nargs="+", required=True, help="episode indices to report on")
+    parser.add_argument("--out", type=Path, required=True, help="output folder for report.json and the plot")
+    parser.add_argument("--k", type=int, default=20, help="monitor look-back (paper: 20)")
+    parser.add_argument("--n-std", type=float, default=2.0, help="monitor upper bound width (paper: 2)")
+    parser.add_argument("--plot-episodes", type=int, default=4, help="how many episodes to draw")
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--device", default="cpu")
+
+
+@dataclass
+class EpisodeValues:
+    episode_index: int
+    true_progress: torch.Tensor  # [T]
+    probs: torch.Tensor  # [T, B]
+    trigger_steps: list[int]
+
+    @property
+    def expected(self) -> torch.Tensor:
+        return self.probs @ bin_centers(self.probs.shape[-1], self.probs.dtype)
+
+
+def check_checkpoint(path: Path) -> None:
+    if not path.is_dir():
+        raise FileNotFoundError(f"value checkpoint {path} is not a directory")
+    missing = [f for f in REQUIRED_FILES if not (path / f).is_file()]
+    if missing:
+        raise FileNotFoundError(f"value checkpoint {path} is missing {missing}")
+
+
+def load_value_head(path: Path, device: str = "cpu"):
+    """The head and its saved preprocessor (its own normalisation stats)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
+
+    check_checkpoint(path)
+    cfg = PreTrainedConfig.from_pretrained(path)
+    if cfg.type != "bgr_value":
+        raise ValueError(f"{path} holds a {cfg.type!r} policy, not a bgr_value head")
+    cfg.device = device
+    policy = BGRValuePolicy.from_pretrained(path, config=cfg)
+    policy.eval()
+    pre, _ = make_pre_post_processors(
+        cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}}
+    )
+    return policy, pre
+
+
+def rank_correlation(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Spearman's rho (average ranks are not needed: the inputs here are continuous)."""
+    ra = a.argsort().argsort().double()
+    rb = b.argsort().argsort().double()
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denom = ra.norm() * rb.norm()
+    return float((ra @ rb) / denom) if denom > 0 else float("nan")
+
+
+@torch.inference_mode()
+def predict_episodes(policy, preprocessor, dataset, batch_size: int = 64) -> dict[int, EpisodeValues]:
+    """Value distributions of every frame of ``dataset``, grouped per episode in frame order."""
+    from lerobot_policy_bgr.bgr_value.modeling_bgr_value import episode_tables
+
+    start, length, _ = episode_tables(dataset.meta)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    rows: dict[int, list[tuple[int, torch.Tensor]]] = {}
+    for batch in tqdm(loader, desc="value head", leave=False):
+        probs = policy.predict_value_distribution(preprocessor(batch)).cpu()
+        for idx, ep, p in zip(batch["index"].tolist(), batch["episode_index"].tolist(), probs, strict=True):
+            rows.setdefault(int(ep), []).append((int(idx), p))
+    out = {}
+    for ep, items in rows.items():
+        items.sort(key=lambda r: r[0])
+        t = torch.tensor([i for i, _ in items]) - start[ep]
+        true = t.float() / max(int(length[ep]) - 1, 1)
+        out[ep] = EpisodeValues(ep, true, torch.stack([p for _, p in items]).double(), [])
+    return out
+
+
+def replay_monitor(episodes: dict[int, EpisodeValues], rate: float, k: int, n_std: float) -> None:
+    """Fills each episode's ``trigger_steps`` by running the deployment monitor over its frames."""
+    for ev in episodes.values():
+        mon = ProgressMonitor(expected_progress_per_step=rate, k=k, n_std=n_std, num_envs=1)
+        ev.trigger_steps = [t for t, p in enumerate(ev.probs) if bool(mon.update(p.unsqueeze(0))[0])]
+
+
+def calibration(episodes: dict[int, EpisodeValues]) -> dict[str, float]:
+    probs = torch.cat([e.probs for e in episodes.values()])
+    true = torch.cat([e.true_progress for e in episodes.values()]).double()
+    bins = progress_to_bin(true.clamp(0, 1), probs.shape[-1])
+    expected = probs @ bin_centers(probs.shape[-1], probs.dtype)
+    nll = -torch.log(probs.gather(-1, bins.unsqueeze(-1)).squeeze(-1).clamp_min(1e-12))
+    return {
+        "mae_progress": float((expected - true).abs().mean()),
+        "nll_true_bin": float(nll.mean()),
+        "rank_correlation": float(
+            sum(rank_correlation(e.expected, e.true_progress) for e in episodes.values()) / len(episodes)
+        ),
+        "mean_std_bins": float(
+            (
+                probs @ (torch.arange(probs.shape[-1], dtype=probs.dtype) ** 2)
+                - (probs @ torch.arange(probs.shape[-1], dtype=probs.dtype)) ** 2
+            )
+            .clamp_min(0)
+            .sqrt()
+            .mean()
+        ),
+    }
+
+
+def plot_episodes(episodes: list[EpisodeValues], threshold: float, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(episodes)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
+    for ax, ev in zip(axes[0], episodes, strict=True):
+        T = len(ev.true_progress)
+        ax.imshow(ev.probs.T.numpy(), origin="lower", aspect="auto", extent=(0, T, 0, 1), cmap="Blues")
+        ax.plot(range(T), ev.true_progress.numpy(), color="black", lw=1.5, label="true progress")
+        ax.plot(range(T), ev.expected.numpy(), color="tab:orange", lw=1.2, label="expected V(s_t)")
+        for t in ev.trigger_steps:
+            ax.axvline(t, color="red", lw=1)
+        ax.set_title(f"episode {ev.episode_index}: {len(ev.trigger_steps)} false trigger(s)")
+        ax.set_xlabel("frame")
+        ax.set_ylabel("progress")
+        ax.set_ylim(0, 1)
+    axes[0][0].legend(loc="upper left", fontsize=7)
+    fig.suptitle(
+        f"value head on held-out demos (shade: predicted distribution; red: monitor trigger, "
+        f"threshold {threshold:.3f} per k)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(args: argparse.Namespace) -> dict:
+    from lerobot.datasets import LeRobotDataset
+
+    policy, pre = load_value_head(args.value_path, args.device)
+    ds = LeRobotDataset(args.repo_id, root=args.root, episodes=args.episodes)
+    known = set(int(i) for i in ds.meta.episodes["episode_index"])
+    unknown = sorted(set(args.episodes) - known)
+    if unknown:
+        raise ValueError(f"episodes {unknown} are not in dataset {args.repo_id} (it has {len(known)} episodes)")
+    episodes = predict_episodes(policy, pre, ds, args.batch_size)
+    rate = policy.config.expected_progress_per_step
+    if rate is None:
+        raise ValueError(f"{args.value_path} records no demo length statistics (episode_length_mean); retrain it")
+    replay_monitor(episodes, rate, args.k, args.n_std)
+    report = {
+        "value_path": str(args.value_path),
+        "episodes": sorted(episodes),
+        **calibration(episodes),
+        "monitor": {"k": args.k, "n_std": args.n_std, "expected_progress_per_step": rate},
+        "false_trigger_rate": sum(bool(e.trigger_steps) for e in episodes.values()) / len(episodes),
+        "false_triggers_per_episode": sum(len(e.trigger_steps) for e in episodes.values()) / len(episodes),
+        "trigger_steps": {str(e): ev.trigger_steps for e, ev in sorted(episodes.items())},
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "report.json").write_text(json.dumps(report, indent=2))
+    shown = [episodes[e] for e in sorted(episodes)[: max(1, args.plot_episodes)]]
+    plot = plot_episodes(shown, args.k * rate, args.out / "value_report.png")
+    print(f"value head {args.value_path} on {len(episodes)} episode(s) of {args.repo_id}:")
+    for key in ("mae_progress", "nll_true_bin", "rank_correlation", "mean_std_bins"):
+        print(f"  {key:>22}: {report[key]:.4f}")
+    print(f"  {'false_trigger_rate':>22}: {report['false_trigger_rate']:.3f} (k={args.k}, n_std={args.n_std})")
+    print(f"wrote {args.out / 'report.json'} and {plot}")
+    if math.isnan(report["rank_correlation"]):
+        print("  (rank correlation is undefined for constant predictions)")
+    return report
+
+
+__all__ = ["EpisodeValues", "add_arguments", "asdict", "load_value_head", "predict_episodes", "run"]

@@ -1,0 +1,199 @@
+"""The bgr_value policy: targets, the real lerobot-train CLI, reload, reports, bad input, learning."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.datasets import LeRobotDataset
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from safetensors.torch import load_file
+from synthetic_dataset import IMAGE_KEY, make_progress_dataset
+
+from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
+from lerobot_policy_bgr.value_report import predict_episodes, rank_correlation
+
+REPO = "local/bgr_progress"
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data") / "progress"
+    make_progress_dataset(root, num_episodes=6)
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(dataset_root, tmp_path_factory) -> Path:
+    """A bgr_value checkpoint made by the real `lerobot-train` entry point (30 CPU steps)."""
+    out = tmp_path_factory.mktemp("train") / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot.scripts.lerobot_train",
+        "--policy.type=bgr_value",
+        f"--dataset.repo_id={REPO}",
+        f"--dataset.root={dataset_root}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        "--steps=30",
+        "--batch_size=8",
+        "--num_workers=0",
+        "--log_freq=10",
+        "--save_freq=30",
+        "--env_eval_freq=0",
+        "--wandb.enable=false",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert "mae_progress" in res.stderr + res.stdout  # the head's own metrics are logged by lerobot-train
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def make_head(dataset_root, **overrides):
+    ds = LeRobotDataset(REPO, root=dataset_root)
+    cfg = BGRValueConfig(device="cpu", **overrides)
+    return make_policy(cfg, ds_meta=ds.meta), ds
+
+
+def test_progress_targets_from_episode_metadata(dataset_root):
+    policy, ds = make_head(dataset_root)
+    eps = ds.meta.episodes
+    start, length = int(eps["dataset_from_index"][1]), int(eps["length"][1])
+    batch = {"index": torch.tensor([start, start + 1, start + length - 1]), "episode_index": torch.tensor([1, 1, 1])}
+    torch.testing.assert_close(policy.progress_targets(batch), torch.tensor([0.0, 1 / (length - 1), 1.0]))
+    assert policy.config.episode_length_mean == pytest.approx(sum(eps["length"]) / len(eps["length"]))
+    assert policy.config.expected_progress_per_step == pytest.approx(1 / policy.config.episode_length_mean)
+    with pytest.raises(ValueError, match="outside their episodes"):
+        policy.progress_targets({"index": torch.tensor([start + length]), "episode_index": torch.tensor([1])})
+
+
+def test_cli_checkpoint_reloads_with_equal_parameters_and_processors(trained, dataset_root):
+    cfg = PreTrainedConfig.from_pretrained(trained)
+    assert cfg.type == "bgr_value" and cfg.episode_length_mean > 0
+    policy = BGRValuePolicy.from_pretrained(trained, config=cfg)
+    saved = load_file(trained / "model.safetensors")
+    state = policy.state_dict()
+    assert set(saved) == set(state)
+    for k, v in saved.items():
+        torch.testing.assert_close(state[k], v)
+    pre, _ = make_pre_post_processors(
+        cfg, pretrained_path=str(trained), preprocessor_overrides={"device_processor": {"device": "cpu"}}
+    )
+    ds = LeRobotDataset(REPO, root=dataset_root)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=5)))
+    probs = policy.predict_value_distribution(pre(batch))
+    assert probs.shape == (5, 50)
+    torch.testing.assert_close(probs.sum(-1), torch.ones(5))
+    assert policy.expected_progress(pre(batch)).shape == (5,)
+
+
+def test_value_report_writes_plot_and_calibration(trained, dataset_root, tmp_path):
+    from lerobot_bgr.cli import main
+
+    assert (
+        main(
+            [
+                "value-report",
+                "--value-path",
+                str(trained),
+                "--repo-id",
+                REPO,
+                "--root",
+                str(dataset_root),
+                "--episodes",
+                "4",
+                "5",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["episodes"] == [4, 5]
+    assert 0 <= report["false_trigger_rate"] <= 1 and report["nll_true_bin"] > 0
+    assert 0 <= report["mae_progress"] <= 1
+    assert (tmp_path / "value_report.png").stat().st_size > 5_000
+    with pytest.raises(FileNotFoundError, match="missing"):
+        main(
+            [
+                "value-report",
+                "--value-path",
+                str(tmp_path),
+                "--repo-id",
+                REPO,
+                "--root",
+                str(dataset_root),
+                "--episodes",
+                "0",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+
+
+def test_bad_input_errors_name_the_keys(dataset_root):
+    state_only = {
+        "observation.state": PolicyFeature(FeatureType.STATE, (4,)),
+        "observation.environment_state": PolicyFeature(FeatureType.ENV, (2,)),
+    }
+    with pytest.raises(ValueError, match=r"needs camera features.*observation.state"):
+        BGRValuePolicy(BGRValueConfig(device="cpu", value_inputs="images", input_features=state_only))
+    policy, ds = make_head(dataset_root)
+    with pytest.raises(ValueError, match=rf"missing input keys \['{IMAGE_KEY}'\]"):
+        policy.predict_value_distribution({"observation.state": torch.zeros(1, 4)})
+    with pytest.raises(ValueError, match="built for"):
+        policy.predict_value_distribution({IMAGE_KEY: torch.zeros(1, 3, 16, 16)})
+    with pytest.raises(NotImplementedError, match="not an action policy"):
+        policy.select_action({})
+    with pytest.raises(ValueError, match="value_inputs must be one of"):
+        BGRValueConfig(value_inputs="pixels")
+
+
+def test_state_only_head_and_auto_inputs(dataset_root):
+    policy, _ = make_head(dataset_root, value_inputs="state")
+    assert not policy.encoders and policy.config.value_state_keys == [
+        "observation.state",
+        "observation.environment_state",
+    ]
+    image_policy, _ = make_head(dataset_root)
+    assert image_policy.config.value_image_keys == [IMAGE_KEY] and image_policy.config.value_state_keys == []
+
+
+@pytest.mark.slow
+def test_learns_visible_progress_on_held_out_episodes(tmp_path):
+    """A few hundred steps on images where progress is visible -> rank correlation > 0.8 on unseen episodes."""
+    torch.manual_seed(0)
+    root = tmp_path / "learn"
+    make_progress_dataset(root, num_episodes=10, seed=1)
+    train = LeRobotDataset(REPO, root=root, episodes=list(range(8)))
+    held_out = LeRobotDataset(REPO, root=root, episodes=[8, 9])
+    cfg = BGRValueConfig(device="cpu")
+    policy = make_policy(cfg, ds_meta=train.meta)
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=train.meta.stats)
+    opt = torch.optim.AdamW(policy.parameters(), lr=cfg.optimizer_lr)
+    loader = torch.utils.data.DataLoader(train, batch_size=16, shuffle=True, drop_last=True)
+    policy.train()
+    step = 0
+    while step < 300:
+        for batch in loader:
+            loss, _ = policy(pre(batch))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step += 1
+            if step == 300:
+                break
+    policy.eval()
+    episodes = predict_episodes(policy, pre, held_out)
+    assert sorted(episodes) == [8, 9]
+    for ev in episodes.values():
+        assert rank_correlation(ev.expected, ev.true_progress) > 0.8
