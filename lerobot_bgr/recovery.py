@@ -19,21 +19,29 @@ from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 
 @dataclass(frozen=True)
 class ActionLayout:
-    """Where the parts of an absolute end-effector action live: ``[pos(3), rotvec(3), gripper]`` by default."""
+    """Where the parts of an absolute end-effector action live: ``[pos(3), rotvec(3), gripper]`` by default.
+
+    ``lift_axis`` is the index *within the position span* that "up" is (z); ``None`` for planar robots.
+    """
 
     action_dim: int = 7
     position: tuple[int, int] = (0, 3)
     rotation: tuple[int, int] | None = (3, 6)
     gripper: int | None = 6
     gripper_open: float = -1.0
+    lift_axis: int | None = 2
+
+    @property
+    def position_dim(self) -> int:
+        return self.position[1] - self.position[0]
 
     def __post_init__(self) -> None:
         spans = [self.position] + ([self.rotation] if self.rotation else [])
         for lo, hi in spans:
             if not 0 <= lo < hi <= self.action_dim:
                 raise ValueError(f"slice ({lo}, {hi}) is out of range for action_dim={self.action_dim}")
-        if self.position[1] - self.position[0] != 3:
-            raise ValueError(f"position must span 3 dims (x, y, z), got {self.position}")
+        if self.lift_axis is not None and not 0 <= self.lift_axis < self.position_dim:
+            raise ValueError(f"lift_axis {self.lift_axis} is outside the position span {self.position}")
         if self.rotation is not None and self.rotation[1] - self.rotation[0] != 3:
             raise ValueError(f"rotation must span 3 dims (axis-angle), got {self.rotation}")
         if self.gripper is not None and not 0 <= self.gripper < self.action_dim:
@@ -76,11 +84,14 @@ class RetractRecovery:
             raise ValueError("home_rotation given but the action layout has no rotation dims")
         self.num_envs = num_envs
         self.lift_height = float(lift_height)
+        if lift_height > 0 and self.layout.lift_axis is None:
+            raise ValueError("lift_height > 0 needs an action layout with a lift_axis")
         self.home_position = None if home_position is None else torch.as_tensor(home_position, dtype=torch.float32)
         self.home_rotation = None if home_rotation is None else torch.as_tensor(home_rotation, dtype=torch.float32)
-        for name, v in [("home_position", self.home_position), ("home_rotation", self.home_rotation)]:
-            if v is not None and v.shape != (3,):
-                raise ValueError(f"{name} must have 3 values, got shape {tuple(v.shape)}")
+        pdim = self.layout.position_dim
+        for name, v, dim in [("home_position", self.home_position, pdim), ("home_rotation", self.home_rotation, 3)]:
+            if v is not None and v.shape != (dim,):
+                raise ValueError(f"{name} must have {dim} values, got shape {tuple(v.shape)}")
         self.open_steps, self.lift_steps = open_steps, lift_steps
         self.home_steps, self.settle_steps = home_steps, settle_steps
         self.max_len = open_steps + lift_steps + home_steps + settle_steps
@@ -100,10 +111,11 @@ class RetractRecovery:
     def start(
         self, env_ids, eef_pos: Tensor, eef_rot: Tensor | None = None, gripper_closed: Tensor | None = None
     ) -> None:
-        """Plan the retract of the listed envs from their current pose (``[n, 3]`` each)."""
+        """Plan the retract of the listed envs from their current pose (``[n, position_dim]``, ``[n, 3]``)."""
         ids = _env_index(env_ids, self.num_envs, self._plan.device)
         n = ids.numel()
-        eef_pos = torch.as_tensor(eef_pos, dtype=torch.float32).reshape(-1, 3)
+        pdim = self.layout.position_dim
+        eef_pos = torch.as_tensor(eef_pos, dtype=torch.float32).reshape(-1, pdim)
         if eef_pos.shape[0] != n:
             raise ValueError(f"eef_pos holds {eef_pos.shape[0]} poses for {n} envs")
         if not torch.isfinite(eef_pos).all():
@@ -122,18 +134,19 @@ class RetractRecovery:
         )
 
         lifted = eef_pos.clone()
-        lifted[:, 2] += self.lift_height
-        home = lifted if self.home_position is None else self.home_position.expand(n, 3)
+        if self.layout.lift_axis is not None:
+            lifted[:, self.layout.lift_axis] += self.lift_height
+        home = lifted if self.home_position is None else self.home_position.expand(n, pdim)
 
         def ramp(steps: int) -> Tensor:  # fractions 1/steps .. 1, shape [1, steps, 1]
             return (torch.arange(1, steps + 1, dtype=torch.float32) / steps).view(1, steps, 1)
 
         pos = torch.cat(
             [
-                eef_pos.unsqueeze(1).expand(n, self.open_steps, 3),
+                eef_pos.unsqueeze(1).expand(n, self.open_steps, pdim),
                 eef_pos.unsqueeze(1) + ramp(self.lift_steps) * (lifted - eef_pos).unsqueeze(1),
                 lifted.unsqueeze(1) + ramp(self.home_steps) * (home - lifted).unsqueeze(1),
-                home.unsqueeze(1).expand(n, self.settle_steps, 3),
+                home.unsqueeze(1).expand(n, self.settle_steps, pdim),
             ],
             dim=1,
         )

@@ -120,9 +120,9 @@ def run_episode(
     pol_gen = torch.Generator().manual_seed(10_000 + seed)
     recovery = RetractRecovery(
         1,
-        ActionLayout(action_dim=3, rotation=None, gripper=None),
+        ActionLayout(action_dim=2, position=(0, 2), rotation=None, gripper=None, lift_axis=None),
         lift_height=0.0,
-        home_position=(0.0, 0.0, 0.0),
+        home_position=(0.0, 0.0),
         open_steps=0,
         lift_steps=1,
         home_steps=12,
@@ -155,7 +155,7 @@ def run_episode(
     for t in range(horizon):
         chosen = clearance = None
         if ctrl.recovering[0]:
-            target = ctrl.recovery_actions([0])[0, :2]
+            target = ctrl.recovery_actions([0])[0]
             queue.clear()  # the failed strategy's remaining actions are dropped
         else:
             if not queue:
@@ -169,7 +169,6 @@ def run_episode(
         if world.success(pos, blocked):
             return finish(True, t + 1)
         probs = world.value_distribution(pos, pol_gen).unsqueeze(0) if ctrl.needs_values else None
-        eef = torch.cat([pos, torch.zeros(1)]).unsqueeze(0)
-        triggered = ctrl.observe(probs, pos.unsqueeze(0), eef)
+        triggered = ctrl.observe(probs, pos.unsqueeze(0), pos.unsqueeze(0))
         records.extend(ctrl.records(chosen, clearance, triggered))
     return finish(False, horizon)

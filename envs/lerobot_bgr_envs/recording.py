@@ -1,0 +1,89 @@
+"""Recording scripted-expert demos into a LeRobotDataset v3 (expert-only data, failed demos rejected)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+from lerobot.datasets import LeRobotDataset
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
+from tqdm import tqdm
+
+
+def dataset_features(observation_space, action_dim: int, use_videos: bool = True) -> dict:
+    """LeRobot dataset features for an env with ``agent_pos`` / ``environment_state`` / ``pixels`` obs."""
+    feats = {
+        OBS_STATE: {"dtype": "float32", "shape": observation_space["agent_pos"].shape, "names": None},
+        ACTION: {"dtype": "float32", "shape": (action_dim,), "names": None},
+    }
+    if "environment_state" in observation_space.spaces:
+        feats[OBS_ENV_STATE] = {
+            "dtype": "float32",
+            "shape": observation_space["environment_state"].shape,
+            "names": None,
+        }
+    if "pixels" in observation_space.spaces:
+        for cam, space in observation_space["pixels"].spaces.items():
+            feats[f"{OBS_IMAGES}.{cam}"] = {
+                "dtype": "video" if use_videos else "image",
+                "shape": space.shape,
+                "names": ["height", "width", "channel"],
+            }
+    return feats
+
+
+def obs_to_frame(obs: dict) -> dict:
+    frame = {OBS_STATE: np.asarray(obs["agent_pos"], np.float32)}
+    if "environment_state" in obs:
+        frame[OBS_ENV_STATE] = np.asarray(obs["environment_state"], np.float32)
+    for cam, img in obs.get("pixels", {}).items():
+        frame[f"{OBS_IMAGES}.{cam}"] = img
+    return frame
+
+
+def record_demos(
+    make_env: Callable[[], object],
+    make_expert: Callable[[object, np.random.Generator], object],
+    root: Path,
+    repo_id: str,
+    seeds: Iterable[int],
+    *,
+    fps: int = 20,
+    max_steps: int = 400,
+    max_length: int | None = None,
+    use_videos: bool = True,
+    task: str | None = None,
+) -> tuple[LeRobotDataset, dict]:
+    """One episode per seed; episodes that fail or take longer than ``max_length`` are rejected.
+
+    Returns the finalised dataset and ``{"kept": [...seeds], "rejected": [...seeds]}``.
+    """
+    env = make_env()
+    features = dataset_features(env.observation_space, env.action_space.shape[0], use_videos)
+    ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=use_videos)
+    kept, rejected = [], []
+    task = task or getattr(env, "task_description", "task")
+    for seed in tqdm(list(seeds), desc="demos"):
+        obs, _ = env.reset(seed=seed)
+        expert = make_expert(env, np.random.default_rng(seed))
+        frames, success = [], False
+        for _ in range(max_steps):
+            action = expert.act()
+            frames.append(obs_to_frame(obs) | {ACTION: action, "task": task})
+            obs, _, terminated, truncated, info = env.step(action)
+            if info["is_success"]:
+                success = True
+                break
+            if terminated or truncated:
+                break
+        if not success or (max_length is not None and len(frames) > max_length):
+            rejected.append(seed)
+            continue
+        for f in frames:
+            ds.add_frame(f)
+        ds.save_episode()
+        kept.append(seed)
+    ds.finalize()
+    env.close()
+    return ds, {"kept": kept, "rejected": rejected}

@@ -1,0 +1,179 @@
+"""Demos, sub-policies and rollouts on the PointGoals HiP-MDP, for the bgr policy tests."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from lerobot.datasets import LeRobotDataset
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.envs.utils import preprocess_observation
+from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
+from lerobot_bgr_envs.recording import record_demos
+from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+
+REPO = "local/point"
+NORM = {"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", "VISUAL": "MEAN_STD"}
+
+
+def record_point_demos(root: Path, episodes: int = 120, seed: int = 0) -> LeRobotDataset:
+    ds, _ = record_demos(
+        lambda: PointGoalsEnv(task="train"),
+        PointGoalsExpert,
+        root,
+        REPO,
+        range(seed, seed + episodes),
+        use_videos=False,
+    )
+    return LeRobotDataset(REPO, root=root)
+
+
+def tiny_diffusion_config() -> DiffusionConfig:
+    return DiffusionConfig(
+        device="cpu",
+        horizon=16,
+        n_action_steps=8,
+        n_obs_steps=2,
+        down_dims=(32, 64, 128),
+        pretrained_backbone_weights=None,
+        use_group_norm=True,
+        noise_scheduler_type="DDIM",
+        num_inference_steps=10,
+        normalization_mapping=NORM,
+        optimizer_lr=1e-3,
+    )
+
+
+def point_value_config() -> BGRValueConfig:
+    return BGRValueConfig(device="cpu", value_inputs="state", hidden_dims=(128, 128), dropout=0.0)
+
+
+def _train(policy, pre, root: Path, steps: int, batch_size: int, lr: float, seed: int) -> None:
+    if steps <= 0:
+        return
+    ds = LeRobotDataset(
+        REPO, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(REPO, root=root).meta)
+    )
+    items = [ds[i] for i in range(len(ds))]  # state-only data: keep it in memory for speed
+    rng = random.Random(seed)
+    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=lr)
+    policy.train()
+    for _ in range(steps):
+        batch = torch.utils.data.default_collate(rng.sample(items, batch_size))
+        loss, _ = policy.forward(pre(batch))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.eval()
+
+
+def make_checkpoint(
+    cfg, root: Path, out: Path, steps: int = 0, batch_size: int = 64, lr: float = 1e-3, seed: int = 0
+) -> Path:
+    """A lerobot-train-like pretrained_model dir (config, weights, processors) for ``cfg`` on the demos."""
+    torch.manual_seed(seed)
+    meta = LeRobotDataset(REPO, root=root).meta
+    policy = make_policy(cfg, ds_meta=meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    _train(policy, pre, root, steps, batch_size, lr, seed)
+    out.mkdir(parents=True, exist_ok=True)
+    policy.save_pretrained(out)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out
+
+
+def rollout(policy, pre, post, task: str, seeds: list[int], max_steps: int = 150) -> dict:
+    """A vectorised rollout like lerobot-eval's: one env per seed, policy reset once, success latched.
+
+    NEXT_STEP autoreset keeps the terminal step's own info (SAME_STEP would move it to ``final_info``).
+    """
+    envs = gym.vector.SyncVectorEnv([lambda: PointGoalsEnv(task=task) for _ in seeds])
+    obs, _ = envs.reset(seed=seeds)
+    policy.reset()
+    success = np.zeros(len(seeds), bool)
+    done = np.zeros(len(seeds), bool)
+    steps = np.full(len(seeds), max_steps)
+    for t in range(max_steps):
+        batch = preprocess_observation(obs)
+        batch["task"] = ["reach"] * len(seeds)
+        with torch.inference_mode():
+            action = post(policy.select_action(pre(batch))).numpy()
+        obs, _, term, trunc, info = envs.step(action)
+        now = np.asarray(info["is_success"]) & ~done
+        success |= now
+        steps[now] = t + 1
+        done |= term | trunc
+        if done.all():
+            break
+    envs.close()
+    return {"success": success, "steps": steps}
+
+
+# The geometry of the planar point robot, as bgr config fields and as the equivalent CLI flags.
+POINT_GEOMETRY = dict(
+    k=8,
+    skew_action_dims=(0, 1),
+    avoid_state_dims=(0, 1),
+    eef_pos_state_dims=(0, 1),
+    action_position_dims=(0, 2),
+    action_rotation_dims=None,
+    gripper_index=None,
+    lift_axis=None,
+    home_position=(0.0, 0.0),
+    recovery_lift_steps=1,
+    recovery_home_steps=15,
+    recovery_settle_steps=0,
+)
+POINT_GEOMETRY_FLAGS = [
+    "--policy.k=8",
+    "--policy.skew_action_dims=[0,1]",
+    "--policy.avoid_state_dims=[0,1]",
+    "--policy.eef_pos_state_dims=[0,1]",
+    "--policy.action_position_dims=[0,2]",
+    "--policy.action_rotation_dims=null",
+    "--policy.gripper_index=null",
+    "--policy.lift_axis=null",
+    "--policy.home_position=[0.0,0.0]",
+    "--policy.recovery_lift_steps=1",
+    "--policy.recovery_home_steps=15",
+    "--policy.recovery_settle_steps=0",
+]
+
+
+def point_env_features(task: str = "test"):
+    from lerobot.configs.types import FeatureType
+    from lerobot.envs.utils import env_to_policy_features
+
+    from lerobot_bgr_envs.configs import BGRPointEnv
+
+    feats = env_to_policy_features(BGRPointEnv(task=task))
+    inputs = {k: v for k, v in feats.items() if v.type is not FeatureType.ACTION}
+    outputs = {k: v for k, v in feats.items() if v.type is FeatureType.ACTION}
+    return inputs, outputs
+
+
+def make_bgr(base: Path, value: Path, mode: str = "bgr", **overrides):
+    """A bgr policy over two checkpoints, on the point env's features, with its own processors."""
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+    from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
+
+    inputs, outputs = point_env_features()
+    cfg = BGRConfig(
+        device="cpu",
+        base_policy_path=str(base),
+        value_policy_path=str(value),
+        mode=mode,
+        input_features=inputs,
+        output_features=outputs,
+        **(POINT_GEOMETRY | overrides),
+    )
+    pre, post = make_bgr_pre_post_processors(cfg)
+    return BGRPolicy(cfg), pre, post

@@ -1,0 +1,270 @@
+"""The bgr policy: batched sampling, per-env independence, checkpoints, bad input, the real CLIs, learning."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.envs.utils import preprocess_observation
+from point_policies import (
+    POINT_GEOMETRY_FLAGS,
+    REPO,
+    make_bgr,
+    make_checkpoint,
+    point_value_config,
+    record_point_demos,
+    rollout,
+    tiny_diffusion_config,
+)
+
+from lerobot_bgr_envs.point import PointGoalsEnv
+from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+
+CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1"}
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("point") / "demos"
+    record_point_demos(root, episodes=30)
+    return root
+
+
+@pytest.fixture(scope="module")
+def ckpts(demos, tmp_path_factory):
+    """Untrained (random-weight) sub-policies in lerobot-train's checkpoint layout: plumbing tests only."""
+    out = tmp_path_factory.mktemp("ckpt")
+    base = make_checkpoint(tiny_diffusion_config(), demos, out / "base")
+    value = make_checkpoint(point_value_config(), demos, out / "value")
+    return base, value
+
+
+def obs_batch(envs_pos):
+    """A preprocessed observation batch for point robots at the given positions."""
+    env = PointGoalsEnv()
+    n = len(envs_pos)
+    raw = {
+        "agent_pos": np.asarray(envs_pos, np.float32),
+        "environment_state": np.repeat(env.goals.flatten()[None], n, 0),
+    }
+    batch = preprocess_observation(raw)
+    batch["task"] = ["reach"] * n
+    return batch
+
+
+def test_batched_sampling_gives_distinct_chunks_equal_to_per_env_calls(ckpts):
+    policy, pre, _ = make_bgr(*ckpts)
+    policy.select_action(pre(obs_batch([[0.0, 0.0], [0.3, 0.1], [-0.2, 0.4]])))
+    horizon, adim = policy.base.config.horizon, 2
+    counts = torch.tensor([4, 4, 4])
+    noise = torch.randn(12, horizon, adim, generator=torch.Generator().manual_seed(0))
+    batched = policy.sample_chunks(torch.arange(3), counts, noise=noise)
+    assert batched.shape == (12, policy.base.config.n_action_steps, adim)
+    for e in range(3):
+        rows = batched[4 * e : 4 * e + 4]
+        assert torch.cdist(rows.flatten(1), rows.flatten(1)).triu(1)[torch.triu(torch.ones(4, 4), 1) > 0].min() > 0
+        single = policy.sample_chunks(torch.tensor([e]), torch.tensor([4]), noise=noise[4 * e : 4 * e + 4])
+        torch.testing.assert_close(single, rows, atol=1e-4, rtol=1e-4)
+
+
+def test_one_env_recovering_does_not_disturb_another(ckpts):
+    policy, pre, _ = make_bgr(*ckpts, mode="bgr", k=3)
+    stalled = torch.zeros(50)
+    stalled[10] = 1.0
+    step = [0]
+
+    def fake_values(batch):  # env 0 stalls, env 1 progresses at twice the expert rate
+        p = torch.zeros(2, 50)
+        p[0] = stalled
+        p[1, min(49, 10 + 3 * step[0])] = 1.0
+        return p
+
+    policy._value_distribution = fake_values
+    batch = obs_batch([[0.0, 0.0], [0.1, 0.1]])
+    for step[0] in range(3):
+        policy.select_action(pre(batch))
+    st = policy._state
+    queue1, cursor1 = st.queue[1].clone(), int(st.cursor[1])
+    step[0] = 3
+    policy.select_action(pre(batch))  # env 0 has k steps of history now: it triggers
+    ctrl = policy.controller
+    assert ctrl.recovering.tolist() == [True, False] and ctrl.recoveries.tolist() == [1, 0]
+    assert ctrl.memory.counts.tolist() == [1, 0]
+    torch.testing.assert_close(st.queue[1], queue1)  # env 1 keeps its chunk and position in it
+    assert int(st.cursor[1]) == cursor1 + 1
+    assert bool(st.fresh[0]) and not bool(st.fresh[1])
+
+
+def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
+    policy, _, _ = make_bgr(*ckpts, mode="bgr_no_skew", num_samples=3)
+    policy.save_pretrained(tmp_path / "bgr")
+    files = {p.relative_to(tmp_path / "bgr").as_posix() for p in (tmp_path / "bgr").rglob("*") if p.is_file()}
+    for sub in ("base", "value"):
+        assert {f"{sub}/config.json", f"{sub}/model.safetensors", f"{sub}/policy_preprocessor.json"} <= files
+    assert {"config.json", "policy_preprocessor.json", "policy_postprocessor.json"} <= files
+    assert all(f.endswith((".json", ".safetensors")) for f in files), files  # nothing to unpickle
+    saved = json.loads((tmp_path / "bgr" / "config.json").read_text())
+    assert saved["type"] == "bgr" and saved["base_policy_path"] is None and saved["mode"] == "bgr_no_skew"
+    loaded = BGRPolicy.from_pretrained(tmp_path / "bgr")
+    assert loaded.config.num_samples == 3
+    for (k, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, msg=k)
+
+
+def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):
+    base, value = ckpts
+    with pytest.raises(ValueError, match="'bgr_value' policy; bgr needs a 'diffusion'"):
+        make_bgr(value, value)
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for f in ("config.json", "model.safetensors"):
+        (broken / f).write_bytes((base / f).read_bytes())
+    with pytest.raises(FileNotFoundError, match="missing.*policy_preprocessor.json"):
+        make_bgr(broken, value)
+    with pytest.raises(ValueError, match="skew_action_dims"):
+        make_bgr(base, value, skew_action_dims=(0, 5), avoid_state_dims=(0, 1))
+    with pytest.raises(ValueError, match="value head has 50 bins"):
+        make_bgr(base, value, num_bins=20)
+    from point_policies import POINT_GEOMETRY, point_env_features
+
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+
+    inputs, outputs = point_env_features()
+    inputs.pop("observation.environment_state")
+    with pytest.raises(ValueError, match=r"expects inputs \['observation.environment_state'\]"):
+        BGRPolicy(
+            BGRConfig(
+                device="cpu",
+                base_policy_path=str(base),
+                value_policy_path=str(value),
+                input_features=inputs,
+                output_features=outputs,
+                **POINT_GEOMETRY,
+            )
+        )
+
+
+def test_nan_observation_names_env_and_key(ckpts):
+    policy, pre, _ = make_bgr(*ckpts)
+    batch = obs_batch([[0.0, 0.0], [float("nan"), 0.0]])
+    with pytest.raises(ValueError, match=r"observation.state of env \[1\] is NaN"):
+        policy.select_action(pre(batch))
+
+
+def _eval(args, out):
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot.scripts.lerobot_eval",
+        "--env.type=bgr_point",
+        "--env.task=test",
+        "--eval.n_episodes=2",
+        "--eval.batch_size=2",
+        "--eval.use_async_envs=false",
+        "--policy.device=cpu",
+        f"--output_dir={out}",
+        *args,
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=CLI_ENV)
+    assert res.returncode == 0, res.stderr[-4000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    return info
+
+
+def test_lerobot_eval_with_type_and_with_saved_path(ckpts, tmp_path):
+    base, value = ckpts
+    _eval(
+        [
+            "--policy.type=bgr",
+            f"--policy.base_policy_path={base}",
+            f"--policy.value_policy_path={value}",
+            *POINT_GEOMETRY_FLAGS,
+        ],
+        tmp_path / "by_type",
+    )
+    policy, _, _ = make_bgr(base, value)
+    policy.save_pretrained(tmp_path / "saved")
+    _eval(
+        [f"--policy.path={tmp_path / 'saved'}", "--policy.mode=interval", "--policy.interval_steps=30"],
+        tmp_path / "by_path",
+    )
+
+
+def test_lerobot_train_bgr_jointly_then_frozen_base(demos, ckpts, tmp_path):
+    common = [
+        sys.executable,
+        "-m",
+        "lerobot.scripts.lerobot_train",
+        "--policy.type=bgr",
+        f"--dataset.repo_id={REPO}",
+        f"--dataset.root={demos}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--steps=4",
+        "--batch_size=8",
+        "--num_workers=0",
+        "--log_freq=2",
+        "--save_freq=4",
+        "--env_eval_freq=0",
+        "--wandb.enable=false",
+        "--policy.value.value_inputs=state",
+        *POINT_GEOMETRY_FLAGS,
+    ]
+    joint = [
+        *common,
+        f"--output_dir={tmp_path / 'joint'}",
+        "--policy.base.horizon=16",
+        "--policy.base.n_action_steps=8",
+        "--policy.base.down_dims=[32,64,128]",
+        '--policy.base.normalization_mapping={"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", '
+        '"VISUAL": "MEAN_STD"}',
+    ]
+    res = subprocess.run(joint, capture_output=True, text=True, timeout=600, env=CLI_ENV)
+    assert res.returncode == 0, res.stderr[-4000:]
+    log = res.stdout + res.stderr
+    assert "base_loss" in log and "value_loss" in log  # both losses are logged on their own
+    ckpt = tmp_path / "joint" / "checkpoints" / "last" / "pretrained_model"
+    loaded = BGRPolicy.from_pretrained(ckpt)
+    assert loaded.value.config.episode_length_mean > 0  # the value head recorded the demo lengths
+
+    base = ckpts[0]
+    frozen = [*common, f"--output_dir={tmp_path / 'frozen'}", f"--policy.base_policy_path={base}"]
+    res = subprocess.run(frozen, capture_output=True, text=True, timeout=600, env=CLI_ENV)
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert "base_loss" not in res.stdout + res.stderr
+    trained = BGRPolicy.from_pretrained(tmp_path / "frozen" / "checkpoints" / "last" / "pretrained_model")
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+    original = DiffusionPolicy.from_pretrained(base)
+    for (k, a), (_, b) in zip(original.state_dict().items(), trained.base.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, msg=k)
+
+
+@pytest.mark.slow
+def test_bgr_beats_base_on_blocked_goals_with_matched_seeds(tmp_path):
+    """Trained tiny diffusion + value head; the test variant blocks 2 of 4 goals behind an invisible wall."""
+    torch.set_num_threads(1)
+    root = tmp_path / "demos"
+    record_point_demos(root, episodes=120)
+    base = make_checkpoint(tiny_diffusion_config(), root, tmp_path / "base", steps=2000)
+    value = make_checkpoint(point_value_config(), root, tmp_path / "value", steps=600)
+    seeds = list(range(100, 120))
+    results, policies = {}, {}
+    for mode in ("base", "bgr"):
+        torch.manual_seed(0)
+        policy, pre, post = make_bgr(base, value, mode=mode)
+        results[mode] = rollout(policy, pre, post, "test", seeds)
+        policies[mode] = policy
+    base_rate, bgr_rate = results["base"]["success"].mean(), results["bgr"]["success"].mean()
+    assert bgr_rate >= base_rate + 0.2, (base_rate, bgr_rate)
+    ctrl = policies["bgr"].controller
+    assert ctrl.recoveries.sum() > 0  # it triggered on stuck envs and recovered
+    # skew: after a failure, the executed chunks head away from the remembered failure point
+    recs = policies["bgr"].telemetry or policies["bgr"]._state.records
+    skewed = [r for r in recs if r.chosen_candidate >= 0 and r.num_avoid > 0 and np.isfinite(r.min_distance)]
+    assert skewed and np.median([r.min_distance for r in skewed]) > 0.05
