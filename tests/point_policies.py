@@ -147,25 +147,25 @@ POINT_GEOMETRY_FLAGS = [
 ]
 
 
-def point_env_features(task: str = "test"):
+def point_env_features(task: str = "test", **env_kwargs):
     from lerobot.configs.types import FeatureType
     from lerobot.envs.utils import env_to_policy_features
 
     from lerobot_bgr_envs.configs import BGRPointEnv
 
-    feats = env_to_policy_features(BGRPointEnv(task=task))
+    feats = env_to_policy_features(BGRPointEnv(task=task, **env_kwargs))
     inputs = {k: v for k, v in feats.items() if v.type is not FeatureType.ACTION}
     outputs = {k: v for k, v in feats.items() if v.type is FeatureType.ACTION}
     return inputs, outputs
 
 
-def make_bgr(base: Path, value: Path, mode: str = "bgr", **overrides):
+def make_bgr(base: Path, value: Path, mode: str = "bgr", env_kwargs: dict | None = None, **overrides):
     """A bgr policy over two checkpoints, on the point env's features, with its own processors."""
     from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
     from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
 
-    inputs, outputs = point_env_features()
+    inputs, outputs = point_env_features(**(env_kwargs or {}))
     cfg = BGRConfig(
         device="cpu",
         base_policy_path=str(base),
