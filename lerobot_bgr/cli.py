@@ -13,6 +13,10 @@ import sys
 # subcommand -> (module with add_arguments/run, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("lerobot_bgr.demo", "Algorithm 1 on a synthetic point world: four methods on matched seeds, with plots"),
+    "collect": (
+        "lerobot_bgr_envs.collect",
+        "Record scripted-expert demos into a LeRobotDataset v3 (parallel workers, resumable)",
+    ),
     "value-report": (
         "lerobot_policy_bgr.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",

@@ -137,3 +137,8 @@ class PointGoalsExpert:
 
     def act(self) -> np.ndarray:
         return self.goal.copy()
+
+
+def make_env(task: str = "train", obs_type: str = "state", image_size: int = 32) -> PointGoalsEnv:
+    """The collection entry point (``lerobot-bgr collect --env bgr_point``)."""
+    return PointGoalsEnv(task=task, obs_type=obs_type, image_size=image_size)

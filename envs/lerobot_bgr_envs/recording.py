@@ -54,6 +54,7 @@ def record_demos(
     max_length: int | None = None,
     use_videos: bool = True,
     task: str | None = None,
+    progress: bool = True,
 ) -> tuple[LeRobotDataset, dict]:
     """One episode per seed; episodes that fail or take longer than ``max_length`` are rejected.
 
@@ -64,7 +65,7 @@ def record_demos(
     ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=use_videos)
     kept, rejected = [], []
     task = task or getattr(env, "task_description", "task")
-    for seed in tqdm(list(seeds), desc="demos"):
+    for seed in tqdm(list(seeds), desc="demos", disable=not progress):
         obs, _ = env.reset(seed=seed)
         expert = make_expert(env, np.random.default_rng(seed))
         frames, success = [], False

@@ -1,0 +1,179 @@
+"""``lerobot-bgr collect``: scripted-expert demos into a LeRobotDataset v3, in parallel, resumable.
+
+Every candidate episode has a deterministic seed (``--seed + i``). A worker runs the expert on one seed; a
+successful, fast-enough demo is written as its own small finalised dataset ("shard") next to the output root,
+and the attempt is logged. Killed at any point, a rerun skips every logged seed and keeps every finished shard
+(LeRobot writes episode metadata and parquet footers only on ``finalize``, so a dataset that is killed while
+open cannot be resumed; one shard per episode makes each finished demo durable). When enough demos exist, the
+first ``--episodes`` kept seeds, in seed order, are aggregated into ``--root`` with LeRobot's
+``aggregate_datasets``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+# env name -> (make_env(task, obs_type, image_size), make_expert(env, rng), max_steps, max_length)
+EXPERTS = {
+    "bgr_point": ("lerobot_bgr_envs.point:make_env", "lerobot_bgr_envs.point:PointGoalsExpert", 150, 60),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", required=True, choices=sorted(EXPERTS), help="env type")
+    parser.add_argument("--task", default="train", help="task variant (demos come from train variants)")
+    parser.add_argument("--episodes", type=int, required=True, help="demos to keep")
+    parser.add_argument("--root", type=Path, required=True, help="output dataset directory")
+    parser.add_argument("--repo-id", required=True, help="dataset repo id (any name when not pushing)")
+    parser.add_argument("--obs-type", default="state", help="state / pixels_state (env-dependent)")
+    parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0, help="first candidate seed")
+    parser.add_argument("--no-videos", action="store_true", help="store camera frames as images, not video")
+    parser.add_argument("--push-to-hub", action="store_true", help="push the finished dataset to the hub")
+    parser.add_argument("--keep-shards", action="store_true", help="keep the per-episode shards afterwards")
+
+
+def _load(spec: str):
+    import importlib
+
+    module, name = spec.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+@dataclass(frozen=True)
+class Job:
+    env: str
+    task: str
+    obs_type: str
+    image_size: int
+    use_videos: bool
+    repo_id: str
+    shards: str
+    seed: int
+
+
+def shard_dir(shards: Path, seed: int) -> Path:
+    return shards / f"seed-{seed:09d}"
+
+
+def run_job(job: Job) -> tuple[int, bool, int]:
+    """One expert episode; writes its shard if kept. Returns (seed, kept, length)."""
+    from lerobot_bgr_envs.recording import record_demos
+
+    make_env, make_expert = (_load(s) for s in EXPERTS[job.env][:2])
+    max_steps, max_length = EXPERTS[job.env][2:]
+    out = shard_dir(Path(job.shards), job.seed)
+    if out.exists():
+        shutil.rmtree(out)  # a shard that was being written when the last run died
+    ds, res = record_demos(
+        lambda: make_env(job.task, job.obs_type, job.image_size),
+        make_expert,
+        out,
+        job.repo_id,
+        [job.seed],
+        max_steps=max_steps,
+        max_length=max_length,
+        use_videos=job.use_videos,
+        progress=False,
+    )
+    kept = bool(res["kept"])
+    length = int(ds.meta.total_frames) if kept else 0
+    if not kept:
+        shutil.rmtree(out, ignore_errors=True)
+    return job.seed, kept, length
+
+
+def _read_log(path: Path) -> dict[int, dict]:
+    if not path.exists():
+        return {}
+    out = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            rec = json.loads(line)
+            out[int(rec["seed"])] = rec
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.episodes < 1 or args.workers < 1:
+        raise SystemExit("--episodes and --workers must be >= 1")
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    root: Path = args.root
+    manifest_path = root / "meta" / "bgr_collect.json"
+    if manifest_path.exists():
+        manifest = json.loads(manifest_path.read_text())
+        if manifest["episodes"] >= args.episodes and manifest["env"] == args.env and manifest["task"] == args.task:
+            print(f"{root} already holds {manifest['episodes']} {args.env}/{args.task} demos; nothing to do")
+            return manifest
+        raise SystemExit(f"{root} already holds a different dataset ({manifest}); choose another --root")
+    if root.exists() and any(root.iterdir()):
+        raise SystemExit(f"{root} exists and is not a finished collection; remove it or choose another --root")
+    shards = root.with_name(root.name + ".shards")
+    shards.mkdir(parents=True, exist_ok=True)
+    log_path = shards / "attempts.jsonl"
+    log = _read_log(log_path)
+    # a logged kept seed whose shard vanished (or was never finalised) is simply redone
+    log = {s: r for s, r in log.items() if not r["kept"] or (shard_dir(shards, s) / "meta" / "episodes").exists()}
+    kept = sorted(s for s, r in log.items() if r["kept"])
+    bar = tqdm(total=args.episodes, initial=min(len(kept), args.episodes), desc=f"{args.env}/{args.task} demos")
+    next_seed = args.seed
+    job_args = dict(
+        env=args.env,
+        task=args.task,
+        obs_type=args.obs_type,
+        image_size=args.image_size,
+        use_videos=not args.no_videos,
+        repo_id=args.repo_id,
+        shards=str(shards),
+    )
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(args.workers) as pool, open(log_path, "a") as log_file:
+        while len([s for s in kept if s >= args.seed]) < args.episodes:
+            missing = args.episodes - len([s for s in kept if s >= args.seed])
+            batch = []
+            while len(batch) < max(missing, args.workers):
+                if next_seed not in log:
+                    batch.append(Job(seed=next_seed, **job_args))
+                next_seed += 1
+            for seed, ok, length in pool.imap_unordered(run_job, batch):
+                log[seed] = {"seed": seed, "kept": ok, "length": length}
+                log_file.write(json.dumps(log[seed]) + "\n")
+                log_file.flush()
+                if ok:
+                    kept.append(seed)
+                    bar.update(1)
+    bar.close()
+    chosen = sorted(s for s in kept if s >= args.seed)[: args.episodes]
+    rejected = sorted(s for s, r in log.items() if not r["kept"] and s <= chosen[-1])
+    print(f"aggregating {len(chosen)} demos into {root} ({len(rejected)} rejected attempts)")
+    aggregate_datasets(
+        repo_ids=[args.repo_id] * len(chosen),
+        aggr_repo_id=args.repo_id,
+        roots=[shard_dir(shards, s) for s in chosen],
+        aggr_root=root,
+    )
+    manifest = {
+        "env": args.env,
+        "task": args.task,
+        "episodes": len(chosen),
+        "seeds": chosen,
+        "rejected_seeds": rejected,
+        "obs_type": args.obs_type,
+        "image_size": args.image_size,
+    }
+    manifest_path.write_text(json.dumps(manifest, indent=2))
+    if not args.keep_shards:
+        shutil.rmtree(shards)
+    if args.push_to_hub:
+        LeRobotDataset(args.repo_id, root=root).push_to_hub()
+    return manifest
