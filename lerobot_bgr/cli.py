@@ -17,6 +17,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_bgr_envs.collect",
         "Record scripted-expert demos into a LeRobotDataset v3 (parallel workers, resumable)",
     ),
+    "benchmark": (
+        "lerobot_policy_bgr.benchmark",
+        "Demos -> lerobot-train -> base / interval / bgr_no_skew / bgr on matched seeds -> results and figures",
+    ),
     "value-report": (
         "lerobot_policy_bgr.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",

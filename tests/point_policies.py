@@ -14,7 +14,7 @@ from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 
-from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
+from lerobot_bgr_envs.point import BGR_GEOMETRY, PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 
@@ -117,34 +117,18 @@ def rollout(policy, pre, post, task: str, seeds: list[int], max_steps: int = 150
 
 
 # The geometry of the planar point robot, as bgr config fields and as the equivalent CLI flags.
-POINT_GEOMETRY = dict(
-    k=8,
-    skew_action_dims=(0, 1),
-    avoid_state_dims=(0, 1),
-    eef_pos_state_dims=(0, 1),
-    action_position_dims=(0, 2),
-    action_rotation_dims=None,
-    gripper_index=None,
-    lift_axis=None,
-    home_position=(0.0, 0.0),
-    recovery_lift_steps=1,
-    recovery_home_steps=15,
-    recovery_settle_steps=0,
-)
-POINT_GEOMETRY_FLAGS = [
-    "--policy.k=8",
-    "--policy.skew_action_dims=[0,1]",
-    "--policy.avoid_state_dims=[0,1]",
-    "--policy.eef_pos_state_dims=[0,1]",
-    "--policy.action_position_dims=[0,2]",
-    "--policy.action_rotation_dims=null",
-    "--policy.gripper_index=null",
-    "--policy.lift_axis=null",
-    "--policy.home_position=[0.0,0.0]",
-    "--policy.recovery_lift_steps=1",
-    "--policy.recovery_home_steps=15",
-    "--policy.recovery_settle_steps=0",
-]
+POINT_GEOMETRY = BGR_GEOMETRY
+
+
+def _flag(v) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, tuple):
+        return "[" + ",".join(str(x) for x in v) + "]"
+    return str(v)
+
+
+POINT_GEOMETRY_FLAGS = [f"--policy.{k}={_flag(v)}" for k, v in POINT_GEOMETRY.items()]
 
 
 def point_env_features(task: str = "test", **env_kwargs):

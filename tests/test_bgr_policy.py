@@ -265,6 +265,6 @@ def test_bgr_beats_base_on_blocked_goals_with_matched_seeds(tmp_path):
     ctrl = policies["bgr"].controller
     assert ctrl.recoveries.sum() > 0  # it triggered on stuck envs and recovered
     # skew: after a failure, the executed chunks head away from the remembered failure point
-    recs = policies["bgr"].telemetry or policies["bgr"]._state.records
+    recs = policies["bgr"].telemetry
     skewed = [r for r in recs if r.chosen_candidate >= 0 and r.num_avoid > 0 and np.isfinite(r.min_distance)]
     assert skewed and np.median([r.min_distance for r in skewed]) > 0.05

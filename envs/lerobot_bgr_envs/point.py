@@ -15,6 +15,23 @@ import numpy as np
 
 TASKS = ("train", "test")
 
+# How a bgr policy should read this robot (BGRConfig fields): planar absolute position actions, the position
+# first in the state, no gripper or orientation; recovery goes straight back to home (0, 0).
+BGR_GEOMETRY = dict(
+    k=8,
+    skew_action_dims=(0, 1),
+    avoid_state_dims=(0, 1),
+    eef_pos_state_dims=(0, 1),
+    action_position_dims=(0, 2),
+    action_rotation_dims=None,
+    gripper_index=None,
+    lift_axis=None,
+    home_position=(0.0, 0.0),
+    recovery_lift_steps=1,
+    recovery_home_steps=15,
+    recovery_settle_steps=0,
+)
+
 
 class PointGoalsEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}

@@ -75,7 +75,7 @@ class BGRPolicy(PreTrainedPolicy):
             self.base.requires_grad_(False)
         self._state: _RolloutState | None = None
         self._rerun = None
-        self.telemetry: list[StepRecord] = []
+        self._last_records: list[StepRecord] = []
 
     # ------------------------------------------------------------------------------------ construction
     @property
@@ -138,11 +138,16 @@ class BGRPolicy(PreTrainedPolicy):
     def controller(self) -> BGRController | None:
         return None if self._state is None else self._state.controller
 
+    @property
+    def telemetry(self) -> list[StepRecord]:
+        """Step records of the current rollout (of the last one right after a reset), all envs."""
+        return self._state.records if self._state is not None else self._last_records
+
     # -------------------------------------------------------------------------------------- rollout
     def reset(self) -> None:
         """A new batched rollout: all per-env state goes (lerobot-eval calls this once per rollout)."""
         if self._state is not None:
-            self.telemetry = self._state.records
+            self._last_records = self._state.records
         self._state = None
 
     def _check_finite(self, batch: dict[str, Tensor]) -> None:

@@ -1,0 +1,259 @@
+"""``lerobot-bgr benchmark``: demos -> lerobot-train (base + value) -> the paper's four methods on matched
+seeds -> ``results.json``, a markdown table and figures.
+
+Tasks available today: ``bgr_point`` (PointGoals). The robosuite tasks join the presets when they exist.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+METHODS = ("base", "interval", "bgr_no_skew", "bgr")
+
+
+@dataclass(frozen=True)
+class Preset:
+    tasks: dict[str, tuple[str, ...]]  # env type -> evaluated variants
+    demos: int
+    base_steps: int
+    value_steps: int
+    model_seeds: tuple[int, ...]
+    episodes: int  # per method, variant and model seed
+    horizon: int
+    batch_size: int = 8
+    base_args: tuple[str, ...] = field(default_factory=tuple)
+    value_args: tuple[str, ...] = field(default_factory=tuple)
+
+
+_POINT_BASE = (
+    "--policy.horizon=16",
+    "--policy.n_action_steps=8",
+    "--policy.n_obs_steps=2",
+    "--policy.down_dims=[32,64,128]",
+    "--policy.noise_scheduler_type=DDIM",
+    "--policy.num_inference_steps=10",
+    "--optimizer.lr=1e-3",
+    '--policy.normalization_mapping={"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", "VISUAL": "MEAN_STD"}',
+)
+_POINT_VALUE = (
+    "--policy.value_inputs=state",
+    "--policy.hidden_dims=[128,128]",
+    "--policy.dropout=0.0",
+    "--policy.optimizer_lr=1e-3",
+)
+
+PRESETS = {
+    # plumbing only: minutes on a laptop CPU; the numbers mean nothing
+    "smoke": Preset(
+        {"bgr_point": ("test",)},
+        demos=20,
+        base_steps=40,
+        value_steps=20,
+        model_seeds=(0,),
+        episodes=2,
+        horizon=150,
+        batch_size=2,
+        base_args=_POINT_BASE,
+        value_args=_POINT_VALUE,
+    ),
+    # CPU-sized comparison
+    "quick": Preset(
+        {"bgr_point": ("train", "test")},
+        demos=120,
+        base_steps=2000,
+        value_steps=600,
+        model_seeds=(0, 1),
+        episodes=32,
+        horizon=150,
+        base_args=_POINT_BASE,
+        value_args=_POINT_VALUE,
+    ),
+    # the same protocol at the paper's scale of trials (3 model seeds x 100 start states)
+    "full": Preset(
+        {"bgr_point": ("train", "test")},
+        demos=300,
+        base_steps=6000,
+        value_steps=2000,
+        model_seeds=(0, 1, 2),
+        episodes=100,
+        horizon=150,
+        base_args=_POINT_BASE,
+        value_args=_POINT_VALUE,
+    ),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
+    parser.add_argument("--output", type=Path, required=True, help="working and results directory")
+    parser.add_argument("--data-root", type=Path, default=None, help="reuse demo datasets under this directory")
+    parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def _train(policy_type: str, data: Path, out: Path, steps: int, seed: int, extra: tuple[str, ...]) -> Path:
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    if ckpt.is_dir():
+        _log(f"reusing {ckpt}")
+        return ckpt
+    if out.exists():  # a run that died before its last checkpoint: lerobot-train refuses an existing dir
+        import shutil
+
+        shutil.rmtree(out)
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot.scripts.lerobot_train",
+        f"--policy.type={policy_type}",
+        f"--dataset.repo_id=local/{data.name}",
+        f"--dataset.root={data}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        f"--steps={steps}",
+        "--batch_size=64",
+        "--num_workers=0",
+        f"--log_freq={max(1, steps // 5)}",
+        f"--save_freq={steps}",
+        "--env_eval_freq=0",
+        "--wandb.enable=false",
+        f"--seed={seed}",
+        *extra,
+    ]
+    if policy_type == "diffusion":
+        cmd += ["--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
+    _log(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out}")
+    res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ | {"OMP_NUM_THREADS": "1"})
+    if res.returncode != 0:
+        raise RuntimeError(f"lerobot-train {policy_type} failed:\n{res.stderr[-4000:]}")
+    return ckpt
+
+
+def _make_bgr(env_type: str, variant: str, base: Path, value: Path, mode: str):
+    from lerobot.configs.types import FeatureType
+    from lerobot.envs.utils import env_to_policy_features
+
+    from lerobot_bgr_envs.configs import BGRPointEnv
+    from lerobot_bgr_envs.point import BGR_GEOMETRY
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+    from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
+
+    env_cfg = {"bgr_point": BGRPointEnv}[env_type](task=variant)
+    feats = env_to_policy_features(env_cfg)
+    cfg = BGRConfig(
+        device="cpu",
+        base_policy_path=str(base),
+        value_policy_path=str(value),
+        mode=mode,
+        input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
+        output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
+        **{"bgr_point": BGR_GEOMETRY}[env_type],
+    )
+    pre, post = make_bgr_pre_post_processors(cfg)
+    return BGRPolicy(cfg), pre, post
+
+
+def _make_env(env_type: str, variant: str):
+    from lerobot_bgr_envs.point import make_env
+
+    return {"bgr_point": lambda: make_env(variant)}[env_type]
+
+
+def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    from lerobot_bgr_envs.collect import run as collect
+    from lerobot_policy_bgr.benchmark_report import write_report
+    from lerobot_policy_bgr.evaluate import evaluate, summarize
+
+    torch.set_num_threads(1)
+    preset = PRESETS[args.preset]
+    out: Path = args.output
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    results: dict = {
+        "preset": args.preset,
+        "success": {},
+        "time_to_success": {},
+        "time_to_success_with_recovery": {},
+        "recoveries": {},
+        "episodes": {},
+        "config": {k: str(v) for k, v in vars(preset).items()},
+    }
+    traces = {}
+    for env_type, variants in preset.tasks.items():
+        data = (args.data_root or out / "data") / f"{env_type}_train_{preset.demos}"
+        _log(f"demos: {preset.demos} expert episodes of {env_type}/train -> {data}")
+        collect(
+            argparse.Namespace(
+                env=env_type,
+                task="train",
+                episodes=preset.demos,
+                root=data,
+                repo_id=f"local/{data.name}",
+                obs_type="state",
+                image_size=84,
+                workers=2,
+                seed=0,
+                no_videos=True,
+                push_to_hub=False,
+                keep_shards=False,
+            )
+        )
+        models = {}
+        for seed in preset.model_seeds:
+            mdir = out / "models" / env_type / f"seed{seed}"
+            models[seed] = (
+                _train("diffusion", data, mdir / "base", preset.base_steps, seed, preset.base_args),
+                _train("bgr_value", data, mdir / "value", preset.value_steps, seed, preset.value_args),
+            )
+        eval_seeds = list(range(args.eval_seed, args.eval_seed + preset.episodes))
+        for variant in variants:
+            key = f"{env_type}/{variant}"
+            for metric in ("success", "time_to_success", "time_to_success_with_recovery", "recoveries"):
+                results[metric][key] = {}
+            results["episodes"][key] = {}
+            for method in METHODS:
+                per_model = []
+                for seed, (base, value) in models.items():
+                    torch.manual_seed(seed)
+                    policy, pre, post = _make_bgr(env_type, variant, base, value, method)
+                    outcomes = evaluate(
+                        policy,
+                        pre,
+                        post,
+                        _make_env(env_type, variant),
+                        eval_seeds,
+                        horizon=preset.horizon,
+                        batch_size=preset.batch_size,
+                        desc=f"{key} {method} model {seed}",
+                    )
+                    per_model.append(outcomes)
+                    if method == "bgr" and seed == preset.model_seeds[0]:
+                        traces[key] = [r.to_dict() for r in policy.telemetry]
+                summary = summarize(per_model, preset.horizon)
+                for metric, value in summary.items():
+                    results[metric][key][method] = value
+                results["episodes"][key][method] = [[o.to_dict() for o in m] for m in per_model]
+                s = summary["success"]
+                _log(
+                    f"{key:>16} {method:>11}: success {s['mean']:.2f} ± {s['std']:.2f} "
+                    f"({s['n_episodes']} episodes, {s['n_models']} models)"
+                )
+            lengths = json.loads((data / "meta" / "info.json").read_text())
+            results.setdefault("expert_mean_length", {})[env_type] = lengths["total_frames"] / lengths["total_episodes"]
+    results["wall_s"] = round(time.time() - t0, 1)
+    write_report(results, traces, out)
+    _log(f"wrote {out / 'results.json'}, {out / 'results.md'} and figures in {time.time() - t0:.0f} s")
+    return results

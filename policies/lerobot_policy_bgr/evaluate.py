@@ -1,0 +1,112 @@
+"""Matched-seed rollouts that record what lerobot-eval's eval_info.json does not: per-episode seeds,
+recoveries, trigger times, and time to success with and without recovery steps.
+
+The paper's horizon excludes recovery time (appendix "Simulation Evaluations"), so an episode ends after
+``horizon`` policy (non-recovery) steps, or at success; ``max_total_steps`` caps the wall of recoveries.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import gymnasium as gym
+import numpy as np
+import torch
+from lerobot.envs.utils import preprocess_observation
+from tqdm import tqdm
+
+
+@dataclass
+class EpisodeOutcome:
+    seed: int
+    success: bool
+    steps: int  # control steps until success (or the end), recovery included
+    policy_steps: int  # the same, recovery steps excluded (the paper's count)
+    recoveries: int
+    trigger_steps: list[int] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def evaluate(
+    policy,
+    preprocessor,
+    postprocessor,
+    make_env: Callable[[], gym.Env],
+    seeds: list[int],
+    *,
+    horizon: int,
+    max_total_steps: int | None = None,
+    batch_size: int = 8,
+    task: str = "",
+    desc: str = "eval",
+) -> list[EpisodeOutcome]:
+    """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch)."""
+    max_total = max_total_steps or 3 * horizon
+    out: list[EpisodeOutcome] = []
+    bar = tqdm(total=len(seeds), desc=desc, leave=False)
+    for start in range(0, len(seeds), batch_size):
+        chunk = seeds[start : start + batch_size]
+        n = len(chunk)
+        envs = gym.vector.SyncVectorEnv([make_env for _ in chunk])  # NEXT_STEP autoreset: ends are masked below
+        obs, _ = envs.reset(seed=chunk)
+        policy.reset()
+        done = np.zeros(n, bool)
+        success = np.zeros(n, bool)
+        steps = np.zeros(n, int)
+        policy_steps = np.zeros(n, int)
+        for _ in range(max_total):
+            ctrl = getattr(policy, "controller", None)
+            recovering = ctrl.recovering.numpy().copy() if ctrl is not None else np.zeros(n, bool)
+            batch = preprocess_observation(obs)
+            batch["task"] = [task] * n
+            with torch.inference_mode():
+                action = postprocessor(policy.select_action(preprocessor(batch))).numpy()
+            obs, _, term, trunc, info = envs.step(action)
+            live = ~done
+            steps[live] += 1
+            ctrl = getattr(policy, "controller", None)
+            was_recovery = recovering | (ctrl.recovering.numpy() if ctrl is not None else False)
+            policy_steps[live & ~was_recovery] += 1
+            now = np.asarray(info["is_success"], bool) & live
+            success |= now
+            done |= now | ((term | trunc) & live) | (policy_steps >= horizon)
+            if done.all():
+                break
+        envs.close()
+        ctrl = getattr(policy, "controller", None)
+        for i, seed in enumerate(chunk):
+            out.append(
+                EpisodeOutcome(
+                    seed=int(seed),
+                    success=bool(success[i]),
+                    steps=int(steps[i]),
+                    policy_steps=int(policy_steps[i]),
+                    recoveries=int(ctrl.recoveries[i]) if ctrl is not None else 0,
+                    trigger_steps=[t for t in ctrl.trigger_steps[i] if t < steps[i]] if ctrl is not None else [],
+                )
+            )
+        bar.update(n)
+    bar.close()
+    return out
+
+
+def summarize(outcomes_per_model: list[list[EpisodeOutcome]], horizon: int) -> dict:
+    """Mean and std over model seeds (the paper's protocol), per metric; failures count as the horizon."""
+
+    def per_model(fn):
+        vals = np.array([fn(o) for o in outcomes_per_model], float)
+        return {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
+
+    n = sum(len(o) for o in outcomes_per_model)
+    seeds = sorted({e.seed for o in outcomes_per_model for e in o})
+    base = {"n_episodes": n, "n_models": len(outcomes_per_model), "seeds": seeds}
+    return {
+        "success": per_model(lambda o: np.mean([e.success for e in o])) | base,
+        "time_to_success": per_model(lambda o: np.mean([e.policy_steps if e.success else horizon for e in o])) | base,
+        "time_to_success_with_recovery": per_model(lambda o: np.mean([e.steps if e.success else horizon for e in o]))
+        | base,
+        "recoveries": per_model(lambda o: np.mean([e.recoveries for e in o])) | base,
+    }

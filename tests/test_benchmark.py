@@ -1,0 +1,37 @@
+"""`lerobot-bgr benchmark --preset smoke`: the whole pipeline's plumbing (not its numbers)."""
+
+import json
+
+import pytest
+
+from lerobot_policy_bgr.benchmark import METHODS
+from lerobot_policy_bgr.evaluate import EpisodeOutcome, summarize
+
+
+def test_summary_is_over_model_seeds_and_counts_failures_as_horizon():
+    a = [EpisodeOutcome(1, True, 30, 20, 1), EpisodeOutcome(2, False, 150, 100, 3)]
+    b = [EpisodeOutcome(1, True, 10, 10, 0), EpisodeOutcome(2, True, 40, 30, 2)]
+    s = summarize([a, b], horizon=100)
+    assert s["success"]["mean"] == pytest.approx(0.75) and s["success"]["std"] == pytest.approx(0.3535, abs=1e-3)
+    assert s["time_to_success"]["mean"] == pytest.approx(((20 + 100) / 2 + (10 + 30) / 2) / 2)
+    assert s["time_to_success_with_recovery"]["mean"] == pytest.approx(((30 + 100) / 2 + (10 + 40) / 2) / 2)
+    assert s["recoveries"]["mean"] == pytest.approx(1.5) and s["success"]["seeds"] == [1, 2]
+
+
+@pytest.mark.slow
+def test_smoke_benchmark_writes_results_table_and_figures(tmp_path):
+    from lerobot_bgr.cli import main
+
+    assert main(["benchmark", "--preset", "smoke", "--output", str(tmp_path)]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    for metric in ("success", "time_to_success", "recoveries"):
+        per = results[metric]["bgr_point/test"]
+        assert set(per) == set(METHODS)
+        seeds = {tuple(per[m]["seeds"]) for m in METHODS}
+        assert len(seeds) == 1  # matched pairs: every method saw the same start states
+        assert all(per[m]["n_episodes"] == 2 for m in METHODS)
+    assert all(0 <= results["success"]["bgr_point/test"][m]["mean"] <= 1 for m in METHODS)
+    table = (tmp_path / "results.md").read_text()
+    assert "bgr_point/test success" in table and "bgr_no_skew" in table
+    for fig in ("success.png", "trace_bgr_point_test.png", "trigger_times.png"):
+        assert (tmp_path / fig).stat().st_size > 5_000
