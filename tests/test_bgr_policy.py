@@ -268,3 +268,14 @@ def test_bgr_beats_base_on_blocked_goals_with_matched_seeds(tmp_path):
     recs = policies["bgr"].telemetry
     skewed = [r for r in recs if r.chosen_candidate >= 0 and r.num_avoid > 0 and np.isfinite(r.min_distance)]
     assert skewed and np.median([r.min_distance for r in skewed]) > 0.05
+
+
+def test_rerun_recording_is_written(ckpts, tmp_path):
+    rrd = tmp_path / "run.rrd"
+    policy, pre, _ = make_bgr(*ckpts, rerun=f"save:{rrd}")
+    for _ in range(3):
+        policy.select_action(pre(obs_batch([[0.0, 0.0], [0.2, 0.1]])))
+    import rerun as rr
+
+    rr.disconnect()  # flush and close the file sink
+    assert rrd.stat().st_size > 1_000
