@@ -43,14 +43,17 @@ class ProgressMonitor:
 
     def __init__(
         self,
-        *,
-        expected_progress_per_step: float | Tensor,
         k: int = 20,
         n_std: float = 2.0,
+        expected_progress_per_step: float | Tensor | None = None,
         num_envs: int = 1,
         progress_ratio: float = 1.0,
         num_bins: int | None = None,
     ) -> None:
+        if expected_progress_per_step is None:
+            raise ValueError(
+                "expected_progress_per_step is required (e.g. 1 / mean demo length; a bgr_value head records it)"
+            )
         if not isinstance(k, int) or k < 1:
             raise ValueError(f"k must be an integer >= 1, got {k!r}")
         if not isinstance(num_envs, int) or num_envs < 1:

@@ -118,3 +118,11 @@ def test_bad_updates():
         m.update(gaussian_bins([0.1, 0.2]) * 2)
     with pytest.raises(ValueError, match="num_envs, num_bins"):
         m.update(gaussian_bins([0.1])[0])
+
+
+def test_positional_signature_and_missing_rate():
+    m = ProgressMonitor(10, 1.0, 0.05, 2, 0.5)
+    assert (m.k, m.n_std, m.num_envs, m.progress_ratio) == (10, 1.0, 2, 0.5)
+    torch.testing.assert_close(m.threshold, torch.tensor([0.25, 0.25]))
+    with pytest.raises(ValueError, match="expected_progress_per_step is required"):
+        ProgressMonitor(k=5)
