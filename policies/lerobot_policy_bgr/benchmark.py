@@ -132,10 +132,19 @@ def _train(policy_type: str, data: Path, out: Path, steps: int, seed: int, extra
     ]
     if policy_type == "diffusion":
         cmd += ["--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
-    _log(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out}")
-    res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ | {"OMP_NUM_THREADS": "1"})
-    if res.returncode != 0:
-        raise RuntimeError(f"lerobot-train {policy_type} failed:\n{res.stderr[-4000:]}")
+    log_path = out.with_name(out.name + ".log")
+    _log(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out} (log: {log_path})")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.PIPE, text=True,
+                                env=os.environ | {"OMP_NUM_THREADS": "1"})
+        for line in proc.stderr:  # lerobot logs to stderr; echo its periodic step lines as progress
+            log.write(line)
+            if " step:" in line:
+                _log(f"  {policy_type} seed {seed}: {line.strip().split(' step:', 1)[1][:90]}")
+        proc.wait()
+    if proc.returncode != 0:
+        raise RuntimeError(f"lerobot-train {policy_type} failed; see {log_path}:\n{log_path.read_text()[-4000:]}")
     return ckpt
 
 
