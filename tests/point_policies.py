@@ -1,16 +1,13 @@
-"""Demos, sub-policies and rollouts on the PointGoals HiP-MDP, for the bgr policy tests."""
+"""Demos and sub-policies on the PointGoals HiP-MDP, for the bgr policy tests."""
 
 from __future__ import annotations
 
 import random
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
 import torch
 from lerobot.datasets import LeRobotDataset
 from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 
@@ -87,33 +84,6 @@ def make_checkpoint(
     pre.save_pretrained(out)
     post.save_pretrained(out)
     return out
-
-
-def rollout(policy, pre, post, task: str, seeds: list[int], max_steps: int = 150) -> dict:
-    """A vectorised rollout like lerobot-eval's: one env per seed, policy reset once, success latched.
-
-    NEXT_STEP autoreset keeps the terminal step's own info (SAME_STEP would move it to ``final_info``).
-    """
-    envs = gym.vector.SyncVectorEnv([lambda: PointGoalsEnv(task=task) for _ in seeds])
-    obs, _ = envs.reset(seed=seeds)
-    policy.reset()
-    success = np.zeros(len(seeds), bool)
-    done = np.zeros(len(seeds), bool)
-    steps = np.full(len(seeds), max_steps)
-    for t in range(max_steps):
-        batch = preprocess_observation(obs)
-        batch["task"] = ["reach"] * len(seeds)
-        with torch.inference_mode():
-            action = post(policy.select_action(pre(batch))).numpy()
-        obs, _, term, trunc, info = envs.step(action)
-        now = np.asarray(info["is_success"]) & ~done
-        success |= now
-        steps[now] = t + 1
-        done |= term | trunc
-        if done.all():
-            break
-    envs.close()
-    return {"success": success, "steps": steps}
 
 
 # The geometry of the planar point robot, as bgr config fields and as the equivalent CLI flags.

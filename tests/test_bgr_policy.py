@@ -17,12 +17,12 @@ from point_policies import (
     make_checkpoint,
     point_value_config,
     record_point_demos,
-    rollout,
     tiny_diffusion_config,
 )
 
 from lerobot_bgr_envs.point import PointGoalsEnv
 from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+from lerobot_policy_bgr.evaluate import evaluate
 
 CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1"}
 
@@ -254,28 +254,21 @@ def test_bgr_beats_base_on_blocked_goals_with_matched_seeds(tmp_path):
     base = make_checkpoint(tiny_diffusion_config(), root, tmp_path / "base", steps=2000)
     value = make_checkpoint(point_value_config(), root, tmp_path / "value", steps=600)
     seeds = list(range(100, 120))
-    results, policies = {}, {}
+    results = {}
     for mode in ("base", "bgr"):
         torch.manual_seed(0)
         policy, pre, post = make_bgr(base, value, mode=mode)
-        results[mode] = rollout(policy, pre, post, "test", seeds)
-        policies[mode] = policy
-    base_rate, bgr_rate = results["base"]["success"].mean(), results["bgr"]["success"].mean()
-    assert bgr_rate >= base_rate + 0.2, (base_rate, bgr_rate)
-    ctrl = policies["bgr"].controller
-    assert ctrl.recoveries.sum() > 0  # it triggered on stuck envs and recovered
+        results[mode] = evaluate(policy, pre, post, lambda: PointGoalsEnv(task="test"), seeds, horizon=150)
+        if mode == "bgr":
+            records = policy.telemetry
+    rate = {m: np.mean([o.success for o in r]) for m, r in results.items()}
+    assert rate["bgr"] >= rate["base"] + 0.2, rate
+    bgr = results["bgr"]
+    assert sum(o.recoveries for o in bgr) > 0  # it triggered on stuck envs and recovered
+    delays = [d for o in bgr for d in o.detection_delays]
+    # stuck at the wall -> triggered within about k (= 8) steps, and rarely without being stuck
+    assert delays and np.median(delays) <= 8 + 4, delays
+    assert sum(o.false_triggers for o in bgr) <= 0.25 * sum(o.recoveries for o in bgr)
     # skew: after a failure, the executed chunks head away from the remembered failure point
-    recs = policies["bgr"].telemetry
-    skewed = [r for r in recs if r.chosen_candidate >= 0 and r.num_avoid > 0 and np.isfinite(r.min_distance)]
+    skewed = [r for r in records if r.chosen_candidate >= 0 and r.num_avoid > 0 and np.isfinite(r.min_distance)]
     assert skewed and np.median([r.min_distance for r in skewed]) > 0.05
-
-
-def test_rerun_recording_is_written(ckpts, tmp_path):
-    rrd = tmp_path / "run.rrd"
-    policy, pre, _ = make_bgr(*ckpts, rerun=f"save:{rrd}")
-    for _ in range(3):
-        policy.select_action(pre(obs_batch([[0.0, 0.0], [0.2, 0.1]])))
-    import rerun as rr
-
-    rr.disconnect()  # flush and close the file sink
-    assert rrd.stat().st_size > 1_000

@@ -77,6 +77,7 @@ class PointGoalsEnv(gym.Env):
         super().reset(seed=seed)
         # start state and z come from separate streams, so train/test at one seed start identically
         self.pos = self.np_random.uniform(-0.05, 0.05, 2).astype(np.float32)
+        self._at_wall = False
         z_rng = np.random.default_rng(None if seed is None else seed + 7919)
         self.blocked = np.zeros(self.num_goals, bool)
         if self.num_blocked:
@@ -95,6 +96,7 @@ class PointGoalsEnv(gym.Env):
         cos = self.goals @ new / (np.linalg.norm(self.goals, axis=-1) * r)
         i = int(cos.argmax())
         if self.blocked[i] and cos[i] > math.cos(math.pi / self.num_goals):
+            self._at_wall = True
             return (new / r * self.wall_radius).astype(np.float32)
         return new
 
@@ -106,6 +108,7 @@ class PointGoalsEnv(gym.Env):
         dist = float(np.linalg.norm(delta))
         if dist > self.max_speed:
             delta *= self.max_speed / dist
+        self._at_wall = False
         self.pos = self._wall_clip((self.pos + delta).astype(np.float32))
         info = self._info()
         return self._obs(), float(info["is_success"]), bool(info["is_success"]), False, info
@@ -116,7 +119,12 @@ class PointGoalsEnv(gym.Env):
     def _info(self) -> dict:
         d = self.goal_distances()
         i = int(d.argmin())
-        return {"is_success": bool(d[i] < 0.05 and not self.blocked[i]), "blocked": self.blocked.copy()}
+        # "failure": the robot is pressing against the invisible wall (for detection-delay metrics only)
+        return {
+            "is_success": bool(d[i] < 0.05 and not self.blocked[i]),
+            "blocked": self.blocked.copy(),
+            "failure": bool(getattr(self, "_at_wall", False)),
+        }
 
     def _obs(self) -> dict:
         obs = {"agent_pos": self.pos.copy(), "environment_state": self.goals.flatten().copy()}

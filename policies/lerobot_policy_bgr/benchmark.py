@@ -136,8 +136,9 @@ def _train(policy_type: str, data: Path, out: Path, steps: int, seed: int, extra
     _log(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out} (log: {log_path})")
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.PIPE, text=True,
-                                env=os.environ | {"OMP_NUM_THREADS": "1"})
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.PIPE, text=True, env=os.environ | {"OMP_NUM_THREADS": "1"}
+        )
         for line in proc.stderr:  # lerobot logs to stderr; echo its periodic step lines as progress
             log.write(line)
             if " step:" in line:
@@ -191,12 +192,17 @@ def run(args: argparse.Namespace) -> dict:
     out: Path = args.output
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
+    metrics = (
+        "success",
+        "time_to_success",
+        "time_to_success_with_recovery",
+        "recoveries",
+        "detection_delay",
+        "false_triggers",
+    )
     results: dict = {
         "preset": args.preset,
-        "success": {},
-        "time_to_success": {},
-        "time_to_success_with_recovery": {},
-        "recoveries": {},
+        **{m: {} for m in metrics},
         "episodes": {},
         "config": {k: str(v) for k, v in vars(preset).items()},
     }
@@ -230,7 +236,7 @@ def run(args: argparse.Namespace) -> dict:
         eval_seeds = list(range(args.eval_seed, args.eval_seed + preset.episodes))
         for variant in variants:
             key = f"{env_type}/{variant}"
-            for metric in ("success", "time_to_success", "time_to_success_with_recovery", "recoveries"):
+            for metric in metrics:
                 results[metric][key] = {}
             results["episodes"][key] = {}
             for method in METHODS:

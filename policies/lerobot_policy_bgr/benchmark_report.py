@@ -19,13 +19,16 @@ COLORS = {"base": "gray", "interval": "tab:orange", "bgr_no_skew": "tab:cyan", "
 
 def markdown_table(results: dict) -> str:
     lines = ["| task | " + " | ".join(METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
-    for metric, fmt in (
+    rows = (
         ("success", "{:.2f} ± {:.2f}"),
         ("time_to_success", "{:.0f} ± {:.0f}"),
         ("recoveries", "{:.2f} ± {:.2f}"),
-    ):
-        for key, per in results[metric].items():
-            cells = [fmt.format(per[m]["mean"], per[m]["std"]) for m in METHODS]
+        ("detection_delay", "{:.1f} ± {:.1f}"),
+        ("false_triggers", "{:.2f} ± {:.2f}"),
+    )
+    for metric, fmt in rows:
+        for key, per in results.get(metric, {}).items():
+            cells = [fmt.format(per[m]["mean"], per[m]["std"]) if per[m]["mean"] is not None else "–" for m in METHODS]
             lines.append(f"| {key} {metric.replace('_', ' ')} | " + " | ".join(cells) + " |")
     any_key = next(iter(results["success"]))
     s = results["success"][any_key]["base"]
@@ -33,7 +36,8 @@ def markdown_table(results: dict) -> str:
     lines.append(
         f"mean ± std over {s['n_models']} model seed(s); {s['n_episodes'] // s['n_models']} matched "
         f"start states per model (seeds {s['seeds'][0]}..{s['seeds'][-1]}); time to success counts policy "
-        "steps (recovery excluded) and failures as the horizon."
+        "steps (recovery excluded) and failures as the horizon; detection delay is the steps from the start of a "
+        "failure (env info `failure`) to its trigger; false triggers are triggers in attempts without a failure."
     )
     return "\n".join(lines)
 

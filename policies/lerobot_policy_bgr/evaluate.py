@@ -25,6 +25,10 @@ class EpisodeOutcome:
     policy_steps: int  # the same, recovery steps excluded (the paper's count)
     recoveries: int
     trigger_steps: list[int] = field(default_factory=list)
+    # envs whose info has "failure" (the failure state began, e.g. blocked by a wall): for each trigger, the
+    # steps since the current attempt's failure began; triggers in attempts without a failure are false
+    detection_delays: list[int] = field(default_factory=list)
+    false_triggers: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -57,17 +61,32 @@ def evaluate(
         success = np.zeros(n, bool)
         steps = np.zeros(n, int)
         policy_steps = np.zeros(n, int)
+        failure_since: list[int | None] = [None] * n
+        delays: list[list[int]] = [[] for _ in range(n)]
+        false_triggers = np.zeros(n, int)
         for _ in range(max_total):
             ctrl = getattr(policy, "controller", None)
             recovering = ctrl.recovering.numpy().copy() if ctrl is not None else np.zeros(n, bool)
+            n_trig = [len(t) for t in ctrl.trigger_steps] if ctrl is not None else [0] * n
             batch = preprocess_observation(obs)
             batch["task"] = [task] * n
             with torch.inference_mode():
                 action = postprocessor(policy.select_action(preprocessor(batch))).numpy()
+            ctrl = getattr(policy, "controller", None)
+            for i in range(n):
+                if ctrl is not None and not done[i] and len(ctrl.trigger_steps[i]) > n_trig[i]:
+                    if failure_since[i] is None:
+                        false_triggers[i] += 1
+                    else:
+                        delays[i].append(int(steps[i] - failure_since[i]))
+                    failure_since[i] = None  # a new attempt starts
             obs, _, term, trunc, info = envs.step(action)
             live = ~done
             steps[live] += 1
-            ctrl = getattr(policy, "controller", None)
+            if "failure" in info:
+                for i in np.flatnonzero(np.asarray(info["failure"], bool) & live):
+                    if failure_since[i] is None:
+                        failure_since[i] = int(steps[i])
             was_recovery = recovering | (ctrl.recovering.numpy() if ctrl is not None else False)
             policy_steps[live & ~was_recovery] += 1
             now = np.asarray(info["is_success"], bool) & live
@@ -96,8 +115,11 @@ def evaluate(
 def summarize(outcomes_per_model: list[list[EpisodeOutcome]], horizon: int) -> dict:
     """Mean and std over model seeds (the paper's protocol), per metric; failures count as the horizon."""
 
-    def per_model(fn):
+    def per_model(fn):  # models without a value (e.g. no detected failure) are left out; none -> None
         vals = np.array([fn(o) for o in outcomes_per_model], float)
+        vals = vals[~np.isnan(vals)]
+        if not len(vals):
+            return {"mean": None, "std": None}
         return {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
 
     n = sum(len(o) for o in outcomes_per_model)
@@ -109,4 +131,12 @@ def summarize(outcomes_per_model: list[list[EpisodeOutcome]], horizon: int) -> d
         "time_to_success_with_recovery": per_model(lambda o: np.mean([e.steps if e.success else horizon for e in o]))
         | base,
         "recoveries": per_model(lambda o: np.mean([e.recoveries for e in o])) | base,
+        # steps from the start of a failure to its trigger (NaN where no failure was detected)
+        "detection_delay": per_model(
+            lambda o: (
+                np.mean([d for e in o for d in e.detection_delays]) if any(e.detection_delays for e in o) else np.nan
+            )
+        )
+        | base,
+        "false_triggers": per_model(lambda o: np.mean([e.false_triggers for e in o])) | base,
     }
