@@ -91,7 +91,7 @@ class PointGoalsEnv(gym.Env):
 
     def _wall_clip(self, new: np.ndarray) -> np.ndarray:
         r = float(np.linalg.norm(new))
-        if r <= self.wall_radius:
+        if r <= self.wall_radius + 1e-6:  # (float32 positions on the wall are not pushing through it)
             return new
         cos = self.goals @ new / (np.linalg.norm(self.goals, axis=-1) * r)
         i = int(cos.argmax())

@@ -83,11 +83,11 @@ def evaluate(
             obs, _, term, trunc, info = envs.step(action)
             live = ~done
             steps[live] += 1
-            if "failure" in info:
-                for i in np.flatnonzero(np.asarray(info["failure"], bool) & live):
+            was_recovery = recovering | (ctrl.recovering.numpy() if ctrl is not None else False)
+            if "failure" in info:  # a failure of the policy's attempt, not of the recovery motion
+                for i in np.flatnonzero(np.asarray(info["failure"], bool) & live & ~was_recovery):
                     if failure_since[i] is None:
                         failure_since[i] = int(steps[i])
-            was_recovery = recovering | (ctrl.recovering.numpy() if ctrl is not None else False)
             policy_steps[live & ~was_recovery] += 1
             now = np.asarray(info["is_success"], bool) & live
             success |= now
@@ -97,14 +97,18 @@ def evaluate(
         envs.close()
         ctrl = getattr(policy, "controller", None)
         for i, seed in enumerate(chunk):
+            # the vector env keeps stepping finished envs (masked): count only what happened before the end
+            trigs = [t for t in ctrl.trigger_steps[i] if t < steps[i]] if ctrl is not None else []
             out.append(
                 EpisodeOutcome(
                     seed=int(seed),
                     success=bool(success[i]),
                     steps=int(steps[i]),
                     policy_steps=int(policy_steps[i]),
-                    recoveries=int(ctrl.recoveries[i]) if ctrl is not None else 0,
-                    trigger_steps=[t for t in ctrl.trigger_steps[i] if t < steps[i]] if ctrl is not None else [],
+                    recoveries=len(trigs),
+                    trigger_steps=trigs,
+                    detection_delays=delays[i],
+                    false_triggers=int(false_triggers[i]),
                 )
             )
         bar.update(n)
