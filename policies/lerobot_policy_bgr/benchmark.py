@@ -198,7 +198,7 @@ def run(args: argparse.Namespace) -> dict:
         "time_to_success_with_recovery",
         "recoveries",
         "detection_delay",
-        "false_triggers",
+        "unflagged_triggers",
     )
     results: dict = {
         "preset": args.preset,
@@ -256,7 +256,9 @@ def run(args: argparse.Namespace) -> dict:
                     )
                     per_model.append(outcomes)
                     if method == "bgr" and seed == preset.model_seeds[0]:
-                        traces[key] = [r.to_dict() for r in policy.telemetry]
+                        # the last batch's records, cut where each episode ended (finished envs keep stepping)
+                        ends = [o.steps for o in outcomes[-preset.batch_size :]][-len(policy.controller.recoveries) :]
+                        traces[key] = [r.to_dict() for r in policy.telemetry if r.step < ends[r.env_index]]
                 summary = summarize(per_model, preset.horizon)
                 for metric, value in summary.items():
                     results[metric][key][method] = value

@@ -24,7 +24,7 @@ def markdown_table(results: dict) -> str:
         ("time_to_success", "{:.0f} ± {:.0f}"),
         ("recoveries", "{:.2f} ± {:.2f}"),
         ("detection_delay", "{:.1f} ± {:.1f}"),
-        ("false_triggers", "{:.2f} ± {:.2f}"),
+        ("unflagged_triggers", "{:.2f} ± {:.2f}"),
     )
     for metric, fmt in rows:
         for key, per in results.get(metric, {}).items():
@@ -37,7 +37,8 @@ def markdown_table(results: dict) -> str:
         f"mean ± std over {s['n_models']} model seed(s); {s['n_episodes'] // s['n_models']} matched "
         f"start states per model (seeds {s['seeds'][0]}..{s['seeds'][-1]}); time to success counts policy "
         "steps (recovery excluded) and failures as the horizon; detection delay is the steps from the start of a "
-        "failure (env info `failure`) to its trigger; false triggers are triggers in attempts without a failure."
+        "failure (env info `failure`) to its trigger; unflagged triggers came in attempts where the env flagged no "
+        "failure (an upper bound on false triggers: the policy can also stall in ways the env does not flag)."
     )
     return "\n".join(lines)
 

@@ -26,9 +26,11 @@ class EpisodeOutcome:
     recoveries: int
     trigger_steps: list[int] = field(default_factory=list)
     # envs whose info has "failure" (the failure state began, e.g. blocked by a wall): for each trigger, the
-    # steps since the current attempt's failure began; triggers in attempts without a failure are false
+    # steps since the current attempt's failure began; "unflagged" triggers came in attempts where the env
+    # flagged no failure: an upper bound on false triggers, as a policy can also fail in ways the env does not
+    # flag (on PointGoals the base policy sometimes stalls between two goals)
     detection_delays: list[int] = field(default_factory=list)
-    false_triggers: int = 0
+    unflagged_triggers: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -63,7 +65,7 @@ def evaluate(
         policy_steps = np.zeros(n, int)
         failure_since: list[int | None] = [None] * n
         delays: list[list[int]] = [[] for _ in range(n)]
-        false_triggers = np.zeros(n, int)
+        unflagged_triggers = np.zeros(n, int)
         for _ in range(max_total):
             ctrl = getattr(policy, "controller", None)
             recovering = ctrl.recovering.numpy().copy() if ctrl is not None else np.zeros(n, bool)
@@ -76,7 +78,7 @@ def evaluate(
             for i in range(n):
                 if ctrl is not None and not done[i] and len(ctrl.trigger_steps[i]) > n_trig[i]:
                     if failure_since[i] is None:
-                        false_triggers[i] += 1
+                        unflagged_triggers[i] += 1
                     else:
                         delays[i].append(int(steps[i] - failure_since[i]))
                     failure_since[i] = None  # a new attempt starts
@@ -108,7 +110,7 @@ def evaluate(
                     recoveries=len(trigs),
                     trigger_steps=trigs,
                     detection_delays=delays[i],
-                    false_triggers=int(false_triggers[i]),
+                    unflagged_triggers=int(unflagged_triggers[i]),
                 )
             )
         bar.update(n)
@@ -142,5 +144,5 @@ def summarize(outcomes_per_model: list[list[EpisodeOutcome]], horizon: int) -> d
             )
         )
         | base,
-        "false_triggers": per_model(lambda o: np.mean([e.false_triggers for e in o])) | base,
+        "unflagged_triggers": per_model(lambda o: np.mean([e.unflagged_triggers for e in o])) | base,
     }
