@@ -52,7 +52,7 @@ def test_collect_round_trip_with_video(tmp_path):
     )
     assert res.returncode == 0, res.stderr[-3000:]
     ds = LeRobotDataset("local/point", root=root)
-    assert ds.meta.total_episodes == 3 and ds.meta.info["codebase_version"] == "v3.0"
+    assert ds.meta.total_episodes == 3 and ds.meta.info.codebase_version == "v3.0"
     assert set(ds.meta.video_keys) == {"observation.images.top"}
     lengths = list(ds.meta.episodes["length"])
     assert len(ds) == sum(lengths) and all(20 <= n <= 40 for n in lengths)  # 0.8 at 0.03 per step
