@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor
 
-from lerobot_bgr.progress import expected_progress, progress_upper_bound, validate_distribution
+from lerobot_bgr.progress import _upper_bound, bin_centers, validate_distribution
 
 
 def _env_index(env_ids, num_envs: int, device) -> Tensor:
@@ -124,7 +124,8 @@ class ProgressMonitor:
         slots = self._count[envs] % (self.k + 1)
         self._history[envs, slots] = p[envs]
         self._count[envs] += 1
-        self.last_value_mean[envs] = expected_progress(p[envs]).to(self.last_value_mean.dtype)
+        centers = bin_centers(p.shape[1], p.dtype, p.device)
+        self.last_value_mean[envs] = (p[envs] @ centers).to(self.last_value_mean.dtype)
 
         ready = active & (self._count > self.k)
         triggered = torch.zeros(self.num_envs, dtype=torch.bool, device=p.device)
@@ -132,7 +133,7 @@ class ProgressMonitor:
         if ready.any():
             r = ready.nonzero().flatten()
             past = self._history[r, self._count[r] % (self.k + 1)]
-            ub = progress_upper_bound(p[r], past, self.n_std)
+            ub = _upper_bound(p[r], past, self.n_std)  # p was validated above; history holds validated rows
             self.last_upper_bound[r] = ub.to(self.last_upper_bound.dtype)
             triggered[r] = ub < self.threshold.to(p.device)[r].to(ub.dtype)
         self._count[triggered] = 0
