@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, fields
-from pathlib import Path
+from dataclasses import asdict, dataclass
 
 
 @dataclass(frozen=True)
@@ -30,20 +28,3 @@ class StepRecord:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def records_to_columns(records: list[StepRecord]) -> dict[str, list]:
-    """Column-wise view (one list per field), the shape plots and dataframes want."""
-    return {f.name: [getattr(r, f.name) for r in records] for f in fields(StepRecord)}
-
-
-def write_jsonl(records: list[StepRecord], path: str | Path) -> None:
-    """One JSON object per line; NaN and inf are written as Python's ``json`` writes them (NaN, Infinity)."""
-    with open(path, "w") as f:
-        for r in records:
-            f.write(json.dumps(r.to_dict()) + "\n")
-
-
-def read_jsonl(path: str | Path) -> list[StepRecord]:
-    with open(path) as f:
-        return [StepRecord(**json.loads(line)) for line in f if line.strip()]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -204,4 +204,4 @@ def run(args: argparse.Namespace) -> dict:
     return report
 
 
-__all__ = ["EpisodeValues", "add_arguments", "asdict", "load_value_head", "predict_episodes", "run"]
+__all__ = ["EpisodeValues", "add_arguments", "load_value_head", "predict_episodes", "run"]
