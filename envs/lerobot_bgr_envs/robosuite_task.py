@@ -1,0 +1,141 @@
+"""The robosuite side shared by CaddyGrasp and SimObjectLift: a Panda at a table, absolute end-effector control.
+
+:class:`FrankaTableTask` is a ``ManipulationEnv`` whose start state comes from outside (the gymnasium wrapper
+passes a seeded :class:`StartState` before each reset), so ``train`` and ``test`` variants of a task start
+identically at one seed. robosuite's own joint noise uses the global numpy RNG and is therefore off.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering (robosuite's default on Linux, made explicit)
+
+from robosuite.controllers import load_composite_controller_config  # noqa: E402
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
+from robosuite.models.arenas import TableArena  # noqa: E402
+from robosuite.models.tasks import ManipulationTask  # noqa: E402
+
+TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
+TABLE_OFFSET = np.array([0.0, 0.0, 0.8])
+CAMERAS = {"agentview": "agentview", "eye_in_hand": "robot0_eye_in_hand"}  # our key -> robosuite camera
+
+
+def absolute_pose_controller() -> dict:
+    """BASIC composite controller taking absolute world-frame ``[pos, axis-angle]`` targets (robosuite 1.5)."""
+    cfg = load_composite_controller_config(controller="BASIC", robot="Panda")
+    arm = cfg["body_parts"]["right"]
+    arm["input_type"] = "absolute"
+    arm["input_ref_frame"] = "world"
+    return cfg
+
+
+def make_cheap(model: ManipulationTask) -> None:
+    """No multisample anti-aliasing and no reflections: ~4x cheaper offscreen frames (see docs/sim notes)."""
+    visual = model.root.find("visual")
+    if visual is None:
+        visual = model.root.makeelement("visual", {})
+        model.root.insert(0, visual)
+    quality = visual.find("quality")
+    if quality is None:
+        quality = visual.makeelement("quality", {})
+        visual.append(quality)
+    quality.set("offsamples", "0")
+    for material in model.root.iter("material"):
+        material.set("reflectance", "0")
+
+
+@dataclass
+class StartState:
+    """What a seed decides before the episode starts (shared by all variants of a task)."""
+
+    joint_noise: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    object_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))  # on the table, relative to its centre
+    object_yaw: float = 0.0
+
+
+class FrankaTableTask(ManipulationEnv):
+    """Panda + table; subclasses add objects in :meth:`_add_objects` and place them in :meth:`_place_objects`."""
+
+    def __init__(self, *, camera_size: int = 84, use_camera_obs: bool = False, cheap_render: bool = True, **kw):
+        self.cheap_render = cheap_render
+        self.start_state = StartState()
+        super().__init__(
+            robots="Panda",
+            controller_configs=absolute_pose_controller(),
+            gripper_types="default",
+            initialization_noise=None,
+            use_camera_obs=use_camera_obs,
+            has_renderer=False,
+            has_offscreen_renderer=True,
+            control_freq=20,
+            ignore_done=True,
+            hard_reset=False,
+            camera_names=list(CAMERAS.values()),
+            camera_heights=camera_size,
+            camera_widths=camera_size,
+            camera_depths=False,
+            **kw,
+        )
+
+    # ---------------------------------------------------------------------------------------------- model
+    def _add_objects(self) -> list:
+        raise NotImplementedError
+
+    def _load_model(self) -> None:
+        super()._load_model()
+        robot = self.robots[0].robot_model
+        robot.set_base_xpos(robot.base_xpos_offset["table"](TABLE_FULL_SIZE[0]))
+        arena = TableArena(table_full_size=TABLE_FULL_SIZE, table_offset=TABLE_OFFSET)
+        arena.set_origin([0, 0, 0])
+        objects = self._add_objects()
+        self.model = ManipulationTask(
+            mujoco_arena=arena, mujoco_robots=[r.robot_model for r in self.robots], mujoco_objects=objects
+        )
+        self._extend_model(self.model)
+        if self.cheap_render:
+            make_cheap(self.model)
+
+    def _extend_model(self, model: ManipulationTask) -> None:
+        """Hook for extra bodies (the caddy's barrier)."""
+
+    # ---------------------------------------------------------------------------------------------- reset
+    def _reset_internal(self) -> None:
+        super()._reset_internal()
+        robot = self.robots[0]
+        qpos = np.asarray(robot.init_qpos) + self.start_state.joint_noise
+        self.sim.data.qpos[robot._ref_joint_pos_indexes] = qpos
+        self._place_objects(self.start_state)
+        self.sim.forward()
+
+    def _place_objects(self, start: StartState) -> None:
+        raise NotImplementedError
+
+    def set_free_pose(self, joint: str, pos: np.ndarray, yaw: float) -> None:
+        quat_wxyz = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        self.sim.data.set_joint_qpos(joint, np.concatenate([pos, quat_wxyz]))
+
+    def reward(self, action=None) -> float:
+        return float(self._check_success())
+
+    # ----------------------------------------------------------------------------------------- robot state
+    @property
+    def table_top(self) -> float:
+        return float(TABLE_OFFSET[2])
+
+    def controller_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """Position and rotation matrix of the frame the absolute controller tracks."""
+        ctrl = self.robots[0].part_controllers["right"]
+        site = self.sim.model.site_name2id(ctrl.ref_name)
+        return self.sim.data.site_xpos[site].copy(), self.sim.data.site_xmat[site].reshape(3, 3).copy()
+
+    def gripper_width(self) -> float:
+        robot = self.robots[0]
+        q = self.sim.data.qpos[robot._ref_gripper_joint_pos_indexes["right"]]
+        return float(abs(q[0] - q[1]))
+
+    def gripper_geoms(self):
+        return self.robots[0].gripper["right"]
