@@ -79,9 +79,7 @@ def caddy_object(name: str = "caddy") -> CompositeObject:
         post_h = (HANDLE_TOP - 2 * WALL) / 2
         box((0.006, 0.006, post_h), (0, sign * 0.06, 2 * WALL + post_h), f"{side}_post", (0.2, 0.7, 0.3, 1))
     box((0.008, 0.066, 0.008), (0, 0, HANDLE_TOP - 0.008), "center_handle", (0.2, 0.7, 0.3, 1))
-    return CompositeObject(
-        name=name, total_size=list(half), locations_relative_to_center=True, density=DENSITY, **g
-    )
+    return CompositeObject(name=name, total_size=list(half), locations_relative_to_center=True, density=DENSITY, **g)
 
 
 class CaddyGraspTask(FrankaTableTask):
@@ -155,7 +153,9 @@ class CaddyGraspTask(FrankaTableTask):
         return any(data.contact[i].geom1 in ids or data.contact[i].geom2 in ids for i in range(data.ncon))
 
     def _check_success(self) -> bool:
-        return bool(self.caddy_pose()[0][2] > self.table_top + 0.08 and self._check_grasp(self.gripper_geoms(), self.caddy))
+        return bool(
+            self.caddy_pose()[0][2] > self.table_top + 0.08 and self._check_grasp(self.gripper_geoms(), self.caddy)
+        )
 
 
 class CaddyGraspEnv(FrankaGymEnv):

@@ -88,7 +88,9 @@ class FrankaGymEnv(gym.Env):
         if obs_type not in OBS_TYPES:
             raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
         if image_size not in IMAGE_SIZES:
-            raise ValueError(f"image_size {image_size} is not supported: use {IMAGE_SIZES.start}..{IMAGE_SIZES.stop - 1}")
+            raise ValueError(
+                f"image_size {image_size} is not supported: use {IMAGE_SIZES.start}..{IMAGE_SIZES.stop - 1}"
+            )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         if hold_steps < 1:
@@ -156,9 +158,9 @@ class FrankaGymEnv(gym.Env):
             return None
         if "agentview_image" in self._raw:
             return self._raw["agentview_image"][::-1].copy()
-        return self._rs.sim.render(
-            camera_name=CAMERAS["agentview"], width=self.image_size, height=self.image_size
-        )[::-1].copy()
+        return self._rs.sim.render(camera_name=CAMERAS["agentview"], width=self.image_size, height=self.image_size)[
+            ::-1
+        ].copy()
 
     def close(self) -> None:
         self._rs.close()
