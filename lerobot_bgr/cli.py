@@ -17,6 +17,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_bgr_envs.collect",
         "Record scripted-expert demos into a LeRobotDataset v3 (parallel workers, resumable)",
     ),
+    "teleop": (
+        "lerobot_bgr_envs.teleop",
+        "Record your own Franka demos with a robosuite keyboard / SpaceMouse into the same dataset format",
+    ),
     "benchmark": (
         "lerobot_policy_bgr.benchmark",
         "Demos -> lerobot-train -> base / interval / bgr_no_skew / bgr on matched seeds -> results and figures",

@@ -220,3 +220,8 @@ class CaddyGraspEnv(FrankaGymEnv):
         # contact flickers step to step, so "failure" (for detection delays only) latches for 10 steps
         self._stuck = 10 if self._rs.blocked and self._rs.barrier_contact() else max(self._stuck - 1, 0)
         return {"failure": self._stuck > 0, "blocked": list(self._rs.blocked)}
+
+
+def make_env(task: str = "train", obs_type: str = "state", image_size: int = 84) -> CaddyGraspEnv:
+    """The collection entry point (``lerobot-bgr collect --env bgr_caddy``)."""
+    return CaddyGraspEnv(task=task, obs_type=obs_type, image_size=image_size)

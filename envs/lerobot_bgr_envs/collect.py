@@ -23,6 +23,9 @@ from tqdm import tqdm
 # env name -> (make_env(task, obs_type, image_size), make_expert(env, rng), max_steps, max_length)
 EXPERTS = {
     "bgr_point": ("lerobot_bgr_envs.point:make_env", "lerobot_bgr_envs.point:PointGoalsExpert", 150, 60),
+    # robosuite experts take 60-120 steps; slower demos (stalls, slips) are rejected as the paper does
+    "bgr_caddy": ("lerobot_bgr_envs.caddy:make_env", "lerobot_bgr_envs.experts:CaddyExpert", 250, 160),
+    "bgr_objectlift": ("lerobot_bgr_envs.objectlift:make_env", "lerobot_bgr_envs.experts:ObjectLiftExpert", 250, 130),
 }
 
 

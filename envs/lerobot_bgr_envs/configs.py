@@ -8,7 +8,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from lerobot_bgr_envs import POINT_ID
+from lerobot_bgr_envs import CADDY_ID, OBJECTLIFT_ID, POINT_ID
 from lerobot_bgr_envs.point import TASKS as POINT_TASKS
 
 
@@ -62,6 +62,117 @@ class BGRPointEnv(EnvConfig):
             "task": self.task,
             "obs_type": self.obs_type,
             "num_blocked": self.num_blocked,
+            "image_size": self.image_size,
+            "max_episode_steps": self.episode_length,
+        }
+
+
+def _franka_features(obs_type: str, env_state_dim: int, image_size: int) -> dict[str, PolicyFeature]:
+    from lerobot_bgr_envs.franka_env import IMAGE_SIZES, OBS_TYPES
+    from lerobot_bgr_envs.robosuite_task import CAMERAS
+
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    if image_size not in IMAGE_SIZES:
+        raise ValueError(f"image_size {image_size} is not supported: use {IMAGE_SIZES.start}..{IMAGE_SIZES.stop - 1}")
+    feats = {
+        ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,)),
+        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(7,)),
+    }
+    if obs_type != "pixels":
+        feats["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(env_state_dim,))
+    if obs_type != "state":
+        for cam in CAMERAS:
+            feats[f"pixels/{cam}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
+    return feats
+
+
+def _franka_features_map() -> dict[str, str]:
+    from lerobot_bgr_envs.robosuite_task import CAMERAS
+
+    return {
+        ACTION: ACTION,
+        "agent_pos": OBS_STATE,
+        "environment_state": OBS_ENV_STATE,
+        **{f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in CAMERAS},
+    }
+
+
+@EnvConfig.register_subclass("bgr_caddy")
+@dataclass
+class BGRCaddyEnv(EnvConfig):
+    """CaddyGrasp (``lerobot_bgr_envs.caddy``): ``--env.type=bgr_caddy --env.task=test``.
+
+    ``blocked``: affordances behind the invisible barrier in ``test`` (None: the default two).
+    """
+
+    task: str | None = "train"
+    fps: int = 20
+    episode_length: int = 600
+    obs_type: str = "state"
+    image_size: int = 84
+    blocked: list[str] | None = None
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=_franka_features_map)
+
+    def __post_init__(self) -> None:
+        from lerobot_bgr_envs.caddy import TASKS, CaddyGraspEnv
+
+        if self.task not in TASKS:
+            raise ValueError(f"unknown bgr_caddy task {self.task!r}; expected one of {TASKS}")
+        if self.blocked is not None:
+            CaddyGraspEnv._check_blocked(self.blocked)
+        self.features = _franka_features(self.obs_type, CaddyGraspEnv.ENV_STATE_DIM, self.image_size)
+
+    @property
+    def package_name(self) -> str:
+        return "lerobot_bgr_envs"
+
+    @property
+    def gym_id(self) -> str:
+        return CADDY_ID
+
+    @property
+    def gym_kwargs(self) -> dict:
+        kw = {"task": self.task, "obs_type": self.obs_type, "image_size": self.image_size}
+        if self.blocked is not None:
+            kw["blocked"] = tuple(self.blocked)
+        return kw | {"max_episode_steps": self.episode_length}
+
+
+@EnvConfig.register_subclass("bgr_objectlift")
+@dataclass
+class BGRObjectLiftEnv(EnvConfig):
+    """SimObjectLift (``lerobot_bgr_envs.objectlift``): ``--env.type=bgr_objectlift --env.task=adversarial``."""
+
+    task: str | None = "train"
+    fps: int = 20
+    episode_length: int = 400
+    obs_type: str = "state"
+    image_size: int = 84
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=_franka_features_map)
+
+    def __post_init__(self) -> None:
+        from lerobot_bgr_envs.objectlift import TASKS, SimObjectLiftEnv
+
+        if self.task not in TASKS:
+            raise ValueError(f"unknown bgr_objectlift task {self.task!r}; expected one of {TASKS}")
+        self.features = _franka_features(self.obs_type, SimObjectLiftEnv.ENV_STATE_DIM, self.image_size)
+
+    @property
+    def package_name(self) -> str:
+        return "lerobot_bgr_envs"
+
+    @property
+    def gym_id(self) -> str:
+        return OBJECTLIFT_ID
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "task": self.task,
+            "obs_type": self.obs_type,
             "image_size": self.image_size,
             "max_episode_steps": self.episode_length,
         }

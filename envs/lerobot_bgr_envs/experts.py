@@ -104,3 +104,35 @@ class CaddyExpert:
 
     def act(self) -> np.ndarray:
         return self.script.act(self.env.eef_state())
+
+
+class ObjectLiftExpert:
+    """Varied grasp points: across the object's narrowest horizontal direction, shifted along its length.
+
+    Round objects (cylinder, ball, built-ins) get a random closing direction instead; a tee is taken by its
+    stem. Tall objects are taken near the top; flat ones as low as the fingertips can go above the table.
+    """
+
+    def __init__(self, env, rng: np.random.Generator) -> None:
+        pos, mat, half = env.object_frame()
+        round_ = env.object_spec.kind in ("cylinder", "ball", "milk", "bottle")
+        if round_:
+            closing, along, offset = rng.uniform(-np.pi, np.pi), np.zeros(3), 0.0
+        else:
+            narrow, long = (0, 1) if half[0] <= half[1] else (1, 0)
+            axis = mat[:, narrow]
+            closing = float(np.arctan2(axis[1], axis[0]))
+            along = mat[:, long]
+            room = half[long] - 0.012 if env.object_spec.kind != "dumbbell" else 0.5 * env.object_spec.dims[0]
+            offset = rng.uniform(-1, 1) * max(room, 0.0) * 0.6
+        top = pos[2] + half[2]
+        z = max(top - min(0.025, half[2]), env._rs.table_top + 0.012)
+        if env.object_spec.kind == "tee":  # the stem near its free end: the bar would be under a finger elsewhere
+            along, offset = mat[:, 1], half[1] - 0.009
+            closing = float(np.arctan2(mat[1, 0], mat[0, 0]))
+        point = np.array([pos[0], pos[1], z]) + along * offset
+        self.env = env
+        self.script = GraspLiftScript(env.eef_state(), point, closing, lift_height=0.15)
+
+    def act(self) -> np.ndarray:
+        return self.script.act(self.env.eef_state())

@@ -102,6 +102,28 @@ class FrankaTableTask(ManipulationEnv):
     def _extend_model(self, model: ManipulationTask) -> None:
         """Hook for extra bodies (the caddy's barrier)."""
 
+    # ------------------------------------------------------------------------------------------ rendering
+    def make_render_current(self) -> None:
+        """robosuite renders into whichever GL context is current; with several envs in one process (a
+        SyncVectorEnv, tests) that is the last one created, and frames come out as garbage. Ours first."""
+        ctx = getattr(getattr(self, "sim", None), "_render_context_offscreen", None)
+        if ctx is not None:
+            ctx.gl_ctx.make_current()
+
+    def _update_observables(self, force: bool = False) -> None:
+        self.make_render_current()
+        super()._update_observables(force)
+
+    def _get_observations(self, force_update: bool = False):
+        self.make_render_current()
+        return super()._get_observations(force_update)
+
+    def _destroy_sim(self) -> None:
+        # robosuite frees the MuJoCo render context's GL objects in whatever context is current: make it ours,
+        # or closing (or hard-resetting) one env deletes another env's framebuffers
+        self.make_render_current()
+        super()._destroy_sim()
+
     # ---------------------------------------------------------------------------------------------- reset
     def _reset_internal(self) -> None:
         super()._reset_internal()
