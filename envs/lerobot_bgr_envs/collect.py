@@ -15,6 +15,7 @@ import argparse
 import json
 import multiprocessing as mp
 import shutil
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -139,8 +140,9 @@ def run(args: argparse.Namespace) -> dict:
         repo_id=args.repo_id,
         shards=str(shards),
     )
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(args.workers) as pool, open(log_path, "a") as log_file:
+    # not multiprocessing.Pool: its daemonic workers may not start the processes LeRobot encodes videos with
+    pool = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"))
+    with pool, open(log_path, "a") as log_file:
         while len([s for s in kept if s >= args.seed]) < args.episodes:
             missing = args.episodes - len([s for s in kept if s >= args.seed])
             batch = []
@@ -148,7 +150,8 @@ def run(args: argparse.Namespace) -> dict:
                 if next_seed not in log:
                     batch.append(Job(seed=next_seed, **job_args))
                 next_seed += 1
-            for seed, ok, length in pool.imap_unordered(run_job, batch):
+            for done in as_completed([pool.submit(run_job, job) for job in batch]):
+                seed, ok, length = done.result()
                 log[seed] = {"seed": seed, "kept": ok, "length": length}
                 log_file.write(json.dumps(log[seed]) + "\n")
                 log_file.flush()

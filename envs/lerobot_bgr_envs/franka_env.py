@@ -133,7 +133,8 @@ class FrankaGymEnv(gym.Env):
     # ----------------------------------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = dict(options or {})
+        # LeRobot's rollout passes its own bookkeeping options (``lerobot_new_rollout``); they are not ours
+        options = {k: v for k, v in (options or {}).items() if not k.startswith("lerobot_")}
         self._configure_episode(seed, options)
         self._rs.start_state = self._sample_start(self.np_random)
         self._raw = self._rs.reset()
