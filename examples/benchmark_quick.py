@@ -1,5 +1,7 @@
 """The paper's comparison end to end with the CPU-sized preset: ``python examples/benchmark_quick.py [OUT]``.
 
+CaddyGrasp and SimObjectLift with state-only policies.
+
 A thin wrapper over ``lerobot-bgr benchmark --preset quick --output OUT`` (see its --help for presets).
 """
 

@@ -19,19 +19,27 @@ def test_summary_is_over_model_seeds_and_counts_failures_as_horizon():
 
 
 @pytest.mark.slow
-def test_smoke_benchmark_writes_results_table_and_figures(tmp_path):
+@pytest.mark.parametrize(
+    "preset,keys", [("smoke", ["bgr_point/test"]), ("smoke_franka", ["bgr_caddy/test", "bgr_objectlift/adversarial"])]
+)
+def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys):
     from lerobot_bgr.cli import main
 
-    assert main(["benchmark", "--preset", "smoke", "--output", str(tmp_path)]) == 0
+    assert main(["benchmark", "--preset", preset, "--output", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
-    for metric in ("success", "time_to_success", "recoveries"):
-        per = results[metric]["bgr_point/test"]
-        assert set(per) == set(METHODS)
-        seeds = {tuple(per[m]["seeds"]) for m in METHODS}
-        assert len(seeds) == 1  # matched pairs: every method saw the same start states
-        assert all(per[m]["n_episodes"] == 2 for m in METHODS)
-    assert all(0 <= results["success"]["bgr_point/test"][m]["mean"] <= 1 for m in METHODS)
-    table = (tmp_path / "results.md").read_text()
-    assert "bgr_point/test success" in table and "bgr_no_skew" in table
-    for fig in ("success.png", "trace_bgr_point_test.png", "trigger_times.png"):
+    for key in keys:
+        for metric in ("success", "time_to_success", "recoveries"):
+            per = results[metric][key]
+            assert set(per) == set(METHODS)
+            seeds = {tuple(per[m]["seeds"]) for m in METHODS}
+            assert len(seeds) == 1  # matched pairs: every method saw the same start states
+            assert all(per[m]["n_episodes"] == 2 for m in METHODS)
+        assert all(0 <= results["success"][key][m]["mean"] <= 1 for m in METHODS)
+        table = (tmp_path / "results.md").read_text()
+        assert f"{key} success" in table and "bgr_no_skew" in table
+        assert (tmp_path / f"trace_{key.replace('/', '_')}.png").stat().st_size > 5_000
+    figs = ["success.png", "trigger_times.png"] + (
+        ["grasp_points_bgr_caddy_test.png"] if preset == "smoke_franka" else []
+    )
+    for fig in figs:
         assert (tmp_path / fig).stat().st_size > 5_000

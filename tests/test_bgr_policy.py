@@ -265,6 +265,8 @@ def test_bgr_beats_base_on_blocked_goals_with_matched_seeds(tmp_path):
     assert rate["bgr"] >= rate["base"] + 0.2, rate
     bgr = results["bgr"]
     assert sum(o.recoveries for o in bgr) > 0  # it triggered on stuck envs and recovered
+    # where attempts ended: one point per trigger, a success point exactly for the successes
+    assert all(len(o.attempt_points) == o.recoveries and (o.success_point is not None) == o.success for o in bgr)
     delays = [d for o in bgr for d in o.detection_delays]
     # stuck at the wall -> triggered within about k (= 8) steps, and rarely without being stuck
     assert delays and np.median(delays) <= 8 + 4, delays

@@ -68,6 +68,9 @@ def shard_dir(shards: Path, seed: int) -> Path:
     return shards / f"seed-{seed:09d}"
 
 
+_WORKER_ENVS: dict[tuple, object] = {}
+
+
 def run_job(job: Job) -> tuple[int, bool, int]:
     """One expert episode; writes its shard if kept. Returns (seed, kept, length)."""
     from lerobot_bgr_envs.recording import record_demos
@@ -77,8 +80,11 @@ def run_job(job: Job) -> tuple[int, bool, int]:
     out = shard_dir(Path(job.shards), job.seed)
     if out.exists():
         shutil.rmtree(out)  # a shard that was being written when the last run died
+    key = (job.env, job.task, job.obs_type, job.image_size)
+    if key not in _WORKER_ENVS:  # one env per worker process: a robosuite build costs 2-5 s, an episode ~1 s
+        _WORKER_ENVS[key] = make_env(job.task, job.obs_type, job.image_size)
     ds, res = record_demos(
-        lambda: make_env(job.task, job.obs_type, job.image_size),
+        lambda: _WORKER_ENVS[key],
         make_expert,
         out,
         job.repo_id,
@@ -87,6 +93,7 @@ def run_job(job: Job) -> tuple[int, bool, int]:
         max_length=max_length,
         use_videos=job.use_videos,
         progress=False,
+        close_env=False,
     )
     kept = bool(res["kept"])
     length = int(ds.meta.total_frames) if kept else 0

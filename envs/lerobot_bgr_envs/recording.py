@@ -55,10 +55,12 @@ def record_demos(
     use_videos: bool = True,
     task: str | None = None,
     progress: bool = True,
+    close_env: bool = True,
 ) -> tuple[LeRobotDataset, dict]:
     """One episode per seed; episodes that fail or take longer than ``max_length`` are rejected.
 
-    Returns the finalised dataset and ``{"kept": [...seeds], "rejected": [...seeds]}``.
+    Returns the finalised dataset and ``{"kept": [...seeds], "rejected": [...seeds]}``. ``close_env=False`` leaves
+    the env open for the caller to reuse (building a robosuite env costs seconds).
     """
     env = make_env()
     features = dataset_features(env.observation_space, env.action_space.shape[0], use_videos)
@@ -86,5 +88,6 @@ def record_demos(
         ds.save_episode()
         kept.append(seed)
     ds.finalize()
-    env.close()
+    if close_env:
+        env.close()
     return ds, {"kept": kept, "rejected": rejected}

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -79,6 +80,10 @@ def write_report(results: dict, traces: dict[str, list[dict]], out: Path) -> Non
         fig.savefig(out / f"trace_{key.replace('/', '_')}.png", dpi=110)
         plt.close(fig)
 
+    for key in keys:
+        if key.startswith("bgr_caddy/"):
+            plot_grasp_points(results["episodes"][key], key, out / f"grasp_points_{key.replace('/', '_')}.png")
+
     firsts = {
         k: [e["trigger_steps"][0] for m in results["episodes"][k]["bgr"] for e in m if e["trigger_steps"]] for k in keys
     }
@@ -94,4 +99,53 @@ def write_report(results: dict, traces: dict[str, list[dict]], out: Path) -> Non
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "trigger_times.png", dpi=110)
+    plt.close(fig)
+
+
+def plot_grasp_points(episodes: dict, key: str, path: Path, max_episodes: int = 16) -> None:
+    """The paper's Fig. exp2: consecutive attempts on the caddy without and with skew, in the caddy's frame.
+
+    Each trigger's end-effector position is where an attempt got stuck; lines join an episode's attempts in
+    order, a star marks where the successful grasp was. Blocked affordances are drawn hatched.
+    """
+    from matplotlib.patches import Rectangle
+
+    from lerobot_bgr_envs.caddy import AFFORDANCES, DEFAULT_BLOCKED, TAB, TRAY
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.6), sharex=True, sharey=True)
+    cmap = plt.get_cmap("viridis")
+    for ax, method in zip(axes, ("bgr_no_skew", "bgr"), strict=True):
+        ax.add_patch(Rectangle((-TRAY[0], -TRAY[1]), 2 * TRAY[0], 2 * TRAY[1], fill=False, color="0.4"))
+        for s in (-1, 1):
+            ax.add_patch(Rectangle((-TAB[0], s * TRAY[1] - (s < 0) * 2 * TAB[1]), 2 * TAB[0], 2 * TAB[1],
+                                   fill=False, color="0.4"))  # fmt: skip
+        for a in AFFORDANCES:
+            blocked = a.name in DEFAULT_BLOCKED and key.endswith("/test")
+            ax.plot(a.point[0], a.point[1], "s", ms=9, mfc="none", mec="red" if blocked else "green")
+            ax.annotate(a.name + (" (blocked)" if blocked else ""), a.point[:2], fontsize=6, xytext=(4, 4),
+                        textcoords="offset points")  # fmt: skip
+        for ep in (episodes[method][0] if episodes.get(method) else [])[:max_episodes]:
+            st = ep.get("start_env_state")
+            if not st:
+                continue
+            pos, c, s_ = np.array(st[:2]), st[3], st[4]
+            rot = np.array([[c, s_], [-s_, c]])  # world -> caddy frame (yaw only)
+            pts = [rot @ (np.array(p[:2]) - pos) for p in ep["attempt_points"]]
+            if ep.get("success_point"):
+                end = rot @ (np.array(ep["success_point"][:2]) - pos)
+                ax.plot(end[0], end[1], "*", ms=11, color="gold", mec="k", mew=0.5)
+                pts_line = pts + [end]
+            else:
+                pts_line = pts
+            if len(pts_line) > 1:
+                ax.plot(*np.array(pts_line).T, color="0.6", lw=0.7, zorder=1)
+            for i, p in enumerate(pts):
+                ax.plot(p[0], p[1], "o", ms=5, color=cmap(min(i, 4) / 4), zorder=2)
+        ax.set_title(f"{method}: attempts (o: 1st dark → later light), ★ success", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("caddy x (m)")
+    axes[0].set_ylabel("caddy y (m)")
+    fig.suptitle(f"{key}: where consecutive attempts went (first model seed)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -31,6 +31,11 @@ class EpisodeOutcome:
     # flag (on PointGoals the base policy sometimes stalls between two goals)
     detection_delays: list[int] = field(default_factory=list)
     unflagged_triggers: int = 0
+    # where each attempt ended: the state's first 3 dims (the end-effector position) at each trigger, and at
+    # success; the start's environment_state (object pose) to put them in the object's frame
+    attempt_points: list[list[float]] = field(default_factory=list)
+    success_point: list[float] | None = None
+    start_env_state: list[float] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,6 +71,9 @@ def evaluate(
         failure_since: list[int | None] = [None] * n
         delays: list[list[int]] = [[] for _ in range(n)]
         unflagged_triggers = np.zeros(n, int)
+        points: list[list[list[float]]] = [[] for _ in range(n)]
+        success_points: list[list[float] | None] = [None] * n
+        start_env = obs["environment_state"].tolist() if "environment_state" in obs else [None] * n
         for _ in range(max_total):
             ctrl = getattr(policy, "controller", None)
             recovering = ctrl.recovering.numpy().copy() if ctrl is not None else np.zeros(n, bool)
@@ -82,6 +90,7 @@ def evaluate(
                     else:
                         delays[i].append(int(steps[i] - failure_since[i]))
                     failure_since[i] = None  # a new attempt starts
+                    points[i].append([float(x) for x in obs["agent_pos"][i][:3]])
             obs, _, term, trunc, info = envs.step(action)
             live = ~done
             steps[live] += 1
@@ -92,6 +101,8 @@ def evaluate(
                         failure_since[i] = int(steps[i])
             policy_steps[live & ~was_recovery] += 1
             now = np.asarray(info["is_success"], bool) & live
+            for i in np.flatnonzero(now):
+                success_points[i] = [float(x) for x in obs["agent_pos"][i][:3]]
             success |= now
             done |= now | ((term | trunc) & live) | (policy_steps >= horizon)
             if done.all():
@@ -111,6 +122,9 @@ def evaluate(
                     trigger_steps=trigs,
                     detection_delays=delays[i],
                     unflagged_triggers=int(unflagged_triggers[i]),
+                    attempt_points=points[i][: len(trigs)],
+                    success_point=success_points[i],
+                    start_env_state=start_env[i],
                 )
             )
         bar.update(n)
