@@ -154,7 +154,7 @@ PRESETS = {
     "quick": Preset(
         {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("test", "adversarial")},
         demos=200,
-        base_steps=3000,
+        base_steps=2000,
         value_steps=800,
         model_seeds=(0,),
         episodes=16,
@@ -407,6 +407,9 @@ def run(args: argparse.Namespace) -> dict:
                 )
             lengths = json.loads((data / "meta" / "info.json").read_text())
             results.setdefault("expert_mean_length", {})[env_type] = lengths["total_frames"] / lengths["total_episodes"]
+        results["wall_s"] = round(time.time() - t0, 1)
+        write_report(results, traces, out)  # after each task: a long run shows (and keeps) what it has so far
+        _log(f"{env_type} done; results so far in {out / 'results.md'}")
     results["wall_s"] = round(time.time() - t0, 1)
     write_report(results, traces, out)
     _log(f"wrote {out / 'results.json'}, {out / 'results.md'} and figures in {time.time() - t0:.0f} s")
