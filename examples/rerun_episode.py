@@ -1,0 +1,81 @@
+"""Record one BGR episode that triggers, recovers and retries into a rerun file, from a benchmark run's models.
+
+    python examples/rerun_episode.py --bench benchmarks/results/quick --env bgr_caddy --variant test \
+        --out benchmarks/results/quick/bgr_caddy_test_episode.rrd
+
+Tries the benchmark's matched start states in order and keeps the first episode with at least one trigger that
+then succeeds. The recording holds what the bgr policy logs (value distribution, progress test, triggers,
+candidate chunks and the chosen one, avoidance points) plus the env's camera frame at every step. Open it with
+``rerun <file.rrd>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import torch
+from lerobot.envs.utils import preprocess_observation
+
+from lerobot_policy_bgr.benchmark import PRESETS, _make_bgr, _make_env
+
+
+def episode(policy, pre, post, env, seed: int, horizon: int, frame_every: int) -> tuple[bool, int]:
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    policy_steps = 0
+    for step in range(3 * horizon):
+        batch = preprocess_observation({k: (np.asarray(v)[None] if k != "pixels" else v) for k, v in obs.items()})
+        batch["task"] = [""]
+        with torch.inference_mode():
+            action = post(policy.select_action(pre(batch))).numpy()[0]
+        if step % frame_every == 0:
+            rr.set_time("step", sequence=step)
+            rr.log("env0/camera/agentview", rr.Image(env.render()))
+        recovering = bool(policy.controller.recovering[0])
+        obs, _, terminated, _, info = env.step(action)
+        policy_steps += not recovering
+        if info["is_success"] or terminated or policy_steps >= horizon:
+            return bool(info["is_success"]), len(policy.controller.trigger_steps[0])
+    return False, len(policy.controller.trigger_steps[0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bench", type=Path, required=True, help="a `lerobot-bgr benchmark` output directory")
+    parser.add_argument("--env", default="bgr_caddy")
+    parser.add_argument("--variant", default="test")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--tries", type=int, default=16)
+    parser.add_argument("--frame-every", type=int, default=2, help="log the camera every n steps (file size)")
+    args = parser.parse_args()
+    results = json.loads((args.bench / "results.json").read_text())
+    preset = PRESETS[results["preset"]]
+    seed0 = preset.model_seeds[0]
+    mdir = args.bench / "models" / args.env / f"seed{seed0}"
+    base, value = (mdir / part / "checkpoints" / "last" / "pretrained_model" for part in ("base", "value"))
+    for part in (base, value):
+        if not (part / "config.json").is_file():
+            raise FileNotFoundError(f"no trained checkpoint at {part}; run the benchmark with --output {args.bench}")
+    start_states = results["success"][f"{args.env}/{args.variant}"]["bgr"]["seeds"]
+    torch.set_num_threads(1)
+    for seed in start_states[: args.tries]:
+        torch.manual_seed(seed0)
+        policy, pre, post = _make_bgr(args.env, args.variant, base, value, "bgr", preset)
+        policy.config.rerun = f"save:{args.out}"
+        env = _make_env(args.env, args.variant, preset)()
+        success, triggers = episode(policy, pre, post, env, seed, preset.horizon_of(args.env), args.frame_every)
+        env.close()
+        rr.disconnect()
+        print(f"start state {seed}: success={success}, triggers={triggers}")
+        if success and triggers:
+            print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
+            return
+    raise SystemExit(f"none of {args.tries} start states gave a triggered-then-successful episode; try --tries")
+
+
+if __name__ == "__main__":
+    main()
