@@ -15,7 +15,7 @@ lerobot-train --policy.type=diffusion --dataset.repo_id=local/point_demos --data
   --num_workers=0 --save_freq=1500 --env_eval_freq=0 --wandb.enable=false \
   --policy.horizon=16 --policy.n_action_steps=8 --policy.down_dims='[32,64,128]' \
   --policy.pretrained_backbone_weights=null --policy.use_group_norm=true \
-  --policy.noise_scheduler_type=DDIM --policy.num_inference_steps=10 --optimizer.lr=1e-3 \
+  --policy.noise_scheduler_type=DDIM --policy.num_inference_steps=10 --policy.optimizer_lr=1e-4 \
   --policy.normalization_mapping='{"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", "VISUAL": "MEAN_STD"}'
 lerobot-train --policy.type=bgr_value --dataset.repo_id=local/point_demos --dataset.root="$DATA" \
   --policy.device=cpu --policy.push_to_hub=false --output_dir="$OUT/value" --steps=600 --batch_size=64 \

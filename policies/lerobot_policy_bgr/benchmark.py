@@ -73,7 +73,9 @@ _POINT_BASE = (
     "--policy.down_dims=[32,64,128]",
     "--policy.noise_scheduler_type=DDIM",
     "--policy.num_inference_steps=10",
-    "--optimizer.lr=1e-3",
+    # lerobot-train replaces --optimizer.* with the policy's preset (use_policy_training_preset), so the base's
+    # learning rate is the diffusion preset's 1e-4 (cosine, 500 warm-up steps); spelled out here
+    "--policy.optimizer_lr=1e-4",
     _MINMAX,
 )
 _POINT_VALUE = (
@@ -90,7 +92,7 @@ _FRANKA_STATE_BASE = (
     "--policy.down_dims=[64,128,256]",
     "--policy.noise_scheduler_type=DDIM",
     "--policy.num_inference_steps=10",
-    "--optimizer.lr=5e-4",
+    "--policy.optimizer_lr=1e-4",
     _MINMAX,
 )
 _FRANKA_STATE_VALUE = (
