@@ -4,9 +4,9 @@
         --out benchmarks/results/quick/bgr_caddy_test_episode.rrd
 
 Tries the benchmark's matched start states in order and keeps the first episode with at least one trigger that
-then succeeds. The recording holds what the bgr policy logs (value distribution, progress test, triggers,
-candidate chunks and the chosen one, avoidance points) plus the env's camera frame at every step. Open it with
-``rerun <file.rrd>``.
+then succeeds (``--allow-failure``: else the last one that triggered). The recording holds what the bgr policy
+logs (value distribution, progress test, triggers, candidate chunks and the chosen one, avoidance points) plus the
+env's camera frame every ``--frame-every`` steps. Open it with ``rerun <file.rrd>``.
 """
 
 from __future__ import annotations
@@ -51,6 +51,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--tries", type=int, default=16)
     parser.add_argument("--frame-every", type=int, default=2, help="log the camera every n steps (file size)")
+    parser.add_argument(
+        "--allow-failure", action="store_true", help="if no try succeeds, keep the last one that triggered"
+    )
     args = parser.parse_args()
     results = json.loads((args.bench / "results.json").read_text())
     preset = PRESETS[results["preset"]]
@@ -74,6 +77,9 @@ def main() -> None:
         if success and triggers:
             print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
             return
+    if args.allow_failure and triggers:
+        print(f"no try succeeded; kept start state {seed} ({triggers} triggers, no success) in {args.out}")
+        return
     raise SystemExit(f"none of {args.tries} start states gave a triggered-then-successful episode; try --tries")
 
 
