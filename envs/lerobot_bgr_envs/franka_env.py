@@ -29,7 +29,10 @@ OBS_TYPES = ("state", "pixels", "pixels_state")
 IMAGE_SIZES = range(32, 257)
 R_REF = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # columns: tool x, y, z in world
 # Documented recovery geometry (RetractRecovery / BGRConfig defaults for these envs).
-HOME_POSITION = (-0.10, 0.0, 1.10)  # above the initial pose (z 1.01) and every caddy barrier (top 1.03)
+# The controller frame at the robot's initial joint configuration (measured: -0.103, 0, 1.011): every demo starts
+# there, so a retract to it puts the policy back in distribution. (A home 9 cm higher, above the travel height,
+# left the value head reading ~0.3 there and the base policy hesitating: BGR re-triggered at home over and over.)
+HOME_POSITION = (-0.10, 0.0, 1.01)
 RETRACT_HEIGHT = 0.10
 WORKSPACE_LOW = np.array([-0.35, -0.40, TABLE_OFFSET[2] + 0.0])
 WORKSPACE_HIGH = np.array([0.35, 0.40, TABLE_OFFSET[2] + 0.55])
