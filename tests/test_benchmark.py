@@ -43,3 +43,7 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys
     )
     for fig in figs:
         assert (tmp_path / fig).stat().st_size > 5_000
+    if preset == "smoke":
+        # the same run (demos and models reused) evaluated in one process: parallel workers change nothing
+        assert main(["benchmark", "--preset", preset, "--output", str(tmp_path), "--workers", "1"]) == 0
+        assert json.loads((tmp_path / "results.json").read_text())["episodes"] == results["episodes"]

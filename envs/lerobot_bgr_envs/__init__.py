@@ -3,7 +3,20 @@
 Importing this package registers the ids only; robosuite is imported when a Franka env is built.
 """
 
+import logging
+
 from gymnasium.envs.registration import register, registry
+
+# robosuite nags at import about optional setup that these tasks do not use (a private macro file, the
+# robosuite_models robots, mink IK for GR1); drop exactly those lines so real warnings stay visible
+_ROBOSUITE_SETUP_NAGS = (
+    "No private macro file found",
+    "It is recommended to use a private macro file",
+    "To setup, run:",
+    "Could not import robosuite_models",
+    "Could not load the mink-based whole-body IK",
+)
+logging.getLogger("robosuite_logs").addFilter(lambda record: not str(record.msg).startswith(_ROBOSUITE_SETUP_NAGS))
 
 POINT_ID = "lerobot_bgr_envs/PointGoals-v0"
 CADDY_ID = "lerobot_bgr_envs/CaddyGrasp-v0"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
@@ -12,10 +13,41 @@ from lerobot_bgr_envs import CADDY_ID, OBJECTLIFT_ID, POINT_ID
 from lerobot_bgr_envs.point import TASKS as POINT_TASKS
 
 
+@dataclass
+class _PluginEnv(EnvConfig):
+    """What the plugin's EnvConfigs share: the package LeRobot imports, the gym id, and the common kwargs."""
+
+    GYM_ID: ClassVar[str]
+
+    @property
+    def package_name(self) -> str:
+        return "lerobot_bgr_envs"
+
+    @property
+    def gym_id(self) -> str:
+        return self.GYM_ID
+
+    def _task_kwargs(self) -> dict:
+        """Each task's own gym kwargs, beyond task / obs_type / image_size."""
+        return {}
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "task": self.task,
+            "obs_type": self.obs_type,
+            "image_size": self.image_size,
+            **self._task_kwargs(),
+            "max_episode_steps": self.episode_length,
+        }
+
+
 @EnvConfig.register_subclass("bgr_point")
 @dataclass
-class BGRPointEnv(EnvConfig):
+class BGRPointEnv(_PluginEnv):
     """PointGoals (``lerobot_bgr_envs.point``): ``--env.type=bgr_point --env.task=test``."""
+
+    GYM_ID: ClassVar[str] = POINT_ID
 
     task: str | None = "train"
     fps: int = 20
@@ -48,23 +80,8 @@ class BGRPointEnv(EnvConfig):
         elif self.obs_type != "state":
             raise ValueError(f"obs_type must be 'state' or 'pixels_state', got {self.obs_type!r}")
 
-    @property
-    def package_name(self) -> str:
-        return "lerobot_bgr_envs"
-
-    @property
-    def gym_id(self) -> str:
-        return POINT_ID
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {
-            "task": self.task,
-            "obs_type": self.obs_type,
-            "num_blocked": self.num_blocked,
-            "image_size": self.image_size,
-            "max_episode_steps": self.episode_length,
-        }
+    def _task_kwargs(self) -> dict:
+        return {"num_blocked": self.num_blocked}
 
 
 def _franka_features(obs_type: str, env_state_dim: int, image_size: int) -> dict[str, PolicyFeature]:
@@ -100,11 +117,13 @@ def _franka_features_map() -> dict[str, str]:
 
 @EnvConfig.register_subclass("bgr_caddy")
 @dataclass
-class BGRCaddyEnv(EnvConfig):
+class BGRCaddyEnv(_PluginEnv):
     """CaddyGrasp (``lerobot_bgr_envs.caddy``): ``--env.type=bgr_caddy --env.task=test``.
 
     ``blocked``: affordances behind the invisible barrier in ``test`` (None: the default two).
     """
+
+    GYM_ID: ClassVar[str] = CADDY_ID
 
     task: str | None = "train"
     fps: int = 20
@@ -124,26 +143,16 @@ class BGRCaddyEnv(EnvConfig):
             CaddyGraspEnv._check_blocked(self.blocked)
         self.features = _franka_features(self.obs_type, CaddyGraspEnv.ENV_STATE_DIM, self.image_size)
 
-    @property
-    def package_name(self) -> str:
-        return "lerobot_bgr_envs"
-
-    @property
-    def gym_id(self) -> str:
-        return CADDY_ID
-
-    @property
-    def gym_kwargs(self) -> dict:
-        kw = {"task": self.task, "obs_type": self.obs_type, "image_size": self.image_size}
-        if self.blocked is not None:
-            kw["blocked"] = tuple(self.blocked)
-        return kw | {"max_episode_steps": self.episode_length}
+    def _task_kwargs(self) -> dict:
+        return {} if self.blocked is None else {"blocked": tuple(self.blocked)}
 
 
 @EnvConfig.register_subclass("bgr_objectlift")
 @dataclass
-class BGRObjectLiftEnv(EnvConfig):
+class BGRObjectLiftEnv(_PluginEnv):
     """SimObjectLift (``lerobot_bgr_envs.objectlift``): ``--env.type=bgr_objectlift --env.task=adversarial``."""
+
+    GYM_ID: ClassVar[str] = OBJECTLIFT_ID
 
     task: str | None = "train"
     fps: int = 20
@@ -159,20 +168,3 @@ class BGRObjectLiftEnv(EnvConfig):
         if self.task not in TASKS:
             raise ValueError(f"unknown bgr_objectlift task {self.task!r}; expected one of {TASKS}")
         self.features = _franka_features(self.obs_type, SimObjectLiftEnv.ENV_STATE_DIM, self.image_size)
-
-    @property
-    def package_name(self) -> str:
-        return "lerobot_bgr_envs"
-
-    @property
-    def gym_id(self) -> str:
-        return OBJECTLIFT_ID
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {
-            "task": self.task,
-            "obs_type": self.obs_type,
-            "image_size": self.image_size,
-            "max_episode_steps": self.episode_length,
-        }

@@ -9,196 +9,17 @@ otherwise.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-METHODS = ("base", "interval", "bgr_no_skew", "bgr")
-
-
-@dataclass(frozen=True)
-class Task:
-    """How the benchmark builds one env type: its EnvConfig, bgr geometry, collection obs and horizon."""
-
-    config: str  # "module:EnvConfig class"
-    geometry: str  # "module:BGR_GEOMETRY"
-    horizon: int
-
-
-TASKS = {
-    "bgr_point": Task("lerobot_bgr_envs.configs:BGRPointEnv", "lerobot_bgr_envs.point:BGR_GEOMETRY", 150),
-    "bgr_caddy": Task("lerobot_bgr_envs.configs:BGRCaddyEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 600),
-    "bgr_objectlift": Task(
-        "lerobot_bgr_envs.configs:BGRObjectLiftEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 400
-    ),
-}
-
-
-@dataclass(frozen=True)
-class Preset:
-    tasks: dict[str, tuple[str, ...]]  # env type -> evaluated variants
-    demos: int
-    base_steps: int
-    value_steps: int
-    model_seeds: tuple[int, ...]
-    episodes: int  # per method, variant and model seed
-    horizon: int | None = None  # None: each task's own (the paper's)
-    batch_size: int = 8
-    obs_type: str = "state"  # what the demos record and the policies see
-    image_size: int = 84
-    base_args: tuple[str, ...] = field(default_factory=tuple)
-    value_args: tuple[str, ...] = field(default_factory=tuple)
-    bgr_args: dict = field(default_factory=dict)  # BGRConfig overrides (e.g. k, num_samples)
-    train_batch_size: int = 64
-    demos_by_task: dict[str, int] = field(default_factory=dict)  # overrides ``demos`` per env type
-
-    def num_demos(self, env_type: str) -> int:
-        return self.demos_by_task.get(env_type, self.demos)
-
-    def horizon_of(self, env_type: str) -> int:
-        return self.horizon or TASKS[env_type].horizon
-
-
-_MINMAX = (
-    '--policy.normalization_mapping={"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", "VISUAL": "MEAN_STD"}'
-)
-_POINT_BASE = (
-    "--policy.horizon=16",
-    "--policy.n_action_steps=8",
-    "--policy.n_obs_steps=2",
-    "--policy.down_dims=[32,64,128]",
-    "--policy.noise_scheduler_type=DDIM",
-    "--policy.num_inference_steps=10",
-    # lerobot-train replaces --optimizer.* with the policy's preset (use_policy_training_preset), so the base's
-    # learning rate is the diffusion preset's 1e-4 (cosine, 500 warm-up steps); spelled out here
-    "--policy.optimizer_lr=1e-4",
-    _MINMAX,
-)
-_POINT_VALUE = (
-    "--policy.value_inputs=state",
-    "--policy.hidden_dims=[128,128]",
-    "--policy.dropout=0.0",
-    "--policy.optimizer_lr=1e-3",
-)
-# state-only Franka policies for CPU: the diffusion base reads proprio + privileged object state
-_FRANKA_STATE_BASE = (
-    "--policy.horizon=16",
-    "--policy.n_action_steps=8",
-    "--policy.n_obs_steps=2",
-    "--policy.down_dims=[64,128,256]",
-    "--policy.noise_scheduler_type=DDIM",
-    "--policy.num_inference_steps=10",
-    "--policy.optimizer_lr=1e-4",
-    _MINMAX,
-)
-_FRANKA_STATE_VALUE = (
-    "--policy.value_inputs=state",
-    "--policy.hidden_dims=[256,256]",
-    "--policy.dropout=0.0",
-    "--policy.optimizer_lr=1e-3",
-)
-# the paper's models: cameras through ResNet-18 (no downloadable weights here: trained from scratch), predict 24
-# actions and execute 16; the value head reads the images
-_PAPER_BASE = (
-    "--policy.horizon=24",
-    "--policy.n_action_steps=16",
-    "--policy.n_obs_steps=2",
-    "--policy.vision_backbone=resnet18",
-    "--policy.crop_shape=[76,76]",
-    "--policy.noise_scheduler_type=DDIM",
-    "--policy.num_inference_steps=10",
-)
-_PAPER_VALUE = ("--policy.value_inputs=images",)
-
-PRESETS = {
-    # plumbing only: minutes on a laptop CPU; the numbers mean nothing
-    "smoke": Preset(
-        {"bgr_point": ("test",)},
-        demos=20,
-        base_steps=40,
-        value_steps=20,
-        model_seeds=(0,),
-        episodes=2,
-        batch_size=2,
-        base_args=_POINT_BASE,
-        value_args=_POINT_VALUE,
-    ),
-    # the same plumbing on the robosuite tasks (a CI test): a few demos, a few steps, short episodes
-    "smoke_franka": Preset(
-        {"bgr_caddy": ("test",), "bgr_objectlift": ("adversarial",)},
-        demos=4,
-        base_steps=10,
-        value_steps=10,
-        model_seeds=(0,),
-        episodes=2,
-        horizon=40,
-        batch_size=2,
-        base_args=_FRANKA_STATE_BASE,
-        value_args=_FRANKA_STATE_VALUE,
-        train_batch_size=8,
-    ),
-    # CPU-sized comparison on PointGoals
-    "quick_point": Preset(
-        {"bgr_point": ("train", "test")},
-        demos=120,
-        base_steps=2000,
-        value_steps=600,
-        model_seeds=(0, 1),
-        episodes=32,
-        base_args=_POINT_BASE,
-        value_args=_POINT_VALUE,
-    ),
-    # CPU-sized comparison on the paper's simulated tasks, state-only policies
-    "quick": Preset(
-        {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("test", "adversarial")},
-        demos=200,
-        base_steps=2000,
-        value_steps=800,
-        model_seeds=(0,),
-        episodes=16,
-        base_args=_FRANKA_STATE_BASE,
-        value_args=_FRANKA_STATE_VALUE,
-    ),
-    # PointGoals at the paper's scale of trials (3 model seeds x 100 start states)
-    "full_point": Preset(
-        {"bgr_point": ("train", "test")},
-        demos=300,
-        base_steps=6000,
-        value_steps=2000,
-        model_seeds=(0, 1, 2),
-        episodes=100,
-        base_args=_POINT_BASE,
-        value_args=_POINT_VALUE,
-    ),
-    # state-only Franka comparison at the paper's scale of trials, for a bigger CPU box
-    "full": Preset(
-        {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("train", "test", "adversarial")},
-        demos=500,
-        base_steps=20000,
-        value_steps=4000,
-        model_seeds=(0, 1, 2),
-        episodes=100,
-        base_args=_FRANKA_STATE_BASE,
-        value_args=_FRANKA_STATE_VALUE,
-    ),
-    # the paper's setup: cameras, ResNet-18, chunks of 24/16, the paper's demo counts; meant for a GPU
-    "paper": Preset(
-        {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("train", "test", "adversarial")},
-        demos=500,
-        base_steps=100_000,
-        value_steps=10_000,
-        model_seeds=(0, 1, 2),
-        episodes=100,
-        obs_type="pixels_state",
-        base_args=_PAPER_BASE,
-        value_args=_PAPER_VALUE,
-        demos_by_task={"bgr_objectlift": 3600},
-    ),
-}
+from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS, TASKS, Preset
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -206,6 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", type=Path, required=True, help="working and results directory")
     parser.add_argument("--data-root", type=Path, default=None, help="reuse demo datasets under this directory")
     parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="evaluation processes (each runs whole method x model jobs; results do not depend on it)",
+    )
 
 
 def _log(msg: str) -> None:
@@ -308,12 +135,95 @@ def _make_env(env_type: str, variant: str, preset: Preset):
     return lambda: cls(**kwargs)
 
 
+@dataclass(frozen=True)
+class _EvalJob:
+    """One method of one model on one variant: the unit the evaluation workers share out."""
+
+    env_type: str
+    variant: str
+    method: str
+    seed: int
+    base: Path
+    value: Path
+    preset: Preset
+    eval_seeds: list[int]
+    horizon: int
+
+    def __call__(self, progress=None) -> tuple[list, list[dict] | None]:
+        """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure)."""
+        import torch
+
+        from lerobot_policy_bgr.evaluate import evaluate
+
+        torch.set_num_threads(1)
+        torch.manual_seed(self.seed)  # per job, so a job's result does not depend on which worker ran it
+        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints one line per weights file loaded
+            policy, pre, post = _make_bgr(self.env_type, self.variant, self.base, self.value, self.method, self.preset)
+        outcomes = evaluate(
+            policy,
+            pre,
+            post,
+            _make_env(self.env_type, self.variant, self.preset),
+            self.eval_seeds,
+            horizon=self.horizon,
+            batch_size=self.preset.batch_size,
+            desc=f"{self.env_type}/{self.variant} {self.method} model {self.seed}",
+            progress=progress,
+        )
+        trace = None
+        if self.method == "bgr":
+            # the last batch's records, cut where each episode ended (finished envs keep stepping)
+            ends = [o.steps for o in outcomes[-self.preset.batch_size :]][-len(policy.controller.recoveries) :]
+            trace = [r.to_dict() for r in policy.telemetry if r.step < ends[r.env_index]]
+        return outcomes, trace
+
+
+def _job_in_worker(job: _EvalJob, queue) -> tuple[list, list[dict] | None]:
+    return job(progress=queue.put)
+
+
+def _run_jobs(jobs: list[_EvalJob], workers: int) -> dict[tuple[str, str, int], tuple[list, list[dict] | None]]:
+    """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes."""
+    from tqdm import tqdm
+
+    total = sum(len(j.eval_seeds) for j in jobs)
+    label = f"{jobs[0].env_type}: {len(jobs)} evaluations"
+    if workers <= 1:
+        with tqdm(total=total, desc=label) as bar:
+            return {(j.variant, j.method, j.seed): j(progress=bar.update) for j in jobs}
+    import multiprocessing as mp
+    import queue as queue_mod
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")  # robosuite's GL contexts and torch do not survive fork
+    # longest first (BGR samples N chunks and recovers), so the workers finish together
+    order = sorted(jobs, key=lambda j: METHODS.index(j.method), reverse=True)
+    results = {}
+    with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        q = manager.Queue()
+        futures = {pool.submit(_job_in_worker, j, q): j for j in order}
+        with tqdm(total=total, desc=label) as bar:
+            pending = set(futures)
+            while pending:
+                try:
+                    bar.update(q.get(timeout=1.0))
+                except queue_mod.Empty:
+                    pass
+                for f in [f for f in pending if f.done()]:
+                    pending.discard(f)
+                    j = futures[f]
+                    results[(j.variant, j.method, j.seed)] = f.result()  # re-raises a worker's error here
+            while not q.empty():
+                bar.update(q.get())
+    return results
+
+
 def run(args: argparse.Namespace) -> dict:
     import torch
 
     from lerobot_bgr_envs.collect import run as collect
     from lerobot_policy_bgr.benchmark_report import write_report
-    from lerobot_policy_bgr.evaluate import evaluate, summarize
+    from lerobot_policy_bgr.evaluate import summarize
 
     torch.set_num_threads(1)
     preset = PRESETS[args.preset]
@@ -373,31 +283,22 @@ def run(args: argparse.Namespace) -> dict:
                 ),
             )
         eval_seeds = list(range(args.eval_seed, args.eval_seed + preset.episodes))
+        jobs = [
+            _EvalJob(env_type, variant, method, seed, *models[seed], preset, eval_seeds, horizon)
+            for variant in variants
+            for method in METHODS
+            for seed in preset.model_seeds
+        ]
+        done = _run_jobs(jobs, args.workers)
         for variant in variants:
             key = f"{env_type}/{variant}"
             for metric in metrics:
                 results[metric][key] = {}
             results["episodes"][key] = {}
             for method in METHODS:
-                per_model = []
-                for seed, (base, value) in models.items():
-                    torch.manual_seed(seed)
-                    policy, pre, post = _make_bgr(env_type, variant, base, value, method, preset)
-                    outcomes = evaluate(
-                        policy,
-                        pre,
-                        post,
-                        _make_env(env_type, variant, preset),
-                        eval_seeds,
-                        horizon=horizon,
-                        batch_size=preset.batch_size,
-                        desc=f"{key} {method} model {seed}",
-                    )
-                    per_model.append(outcomes)
-                    if method == "bgr" and seed == preset.model_seeds[0]:
-                        # the last batch's records, cut where each episode ended (finished envs keep stepping)
-                        ends = [o.steps for o in outcomes[-preset.batch_size :]][-len(policy.controller.recoveries) :]
-                        traces[key] = [r.to_dict() for r in policy.telemetry if r.step < ends[r.env_index]]
+                per_model = [done[(variant, method, seed)][0] for seed in preset.model_seeds]
+                if (trace := done[(variant, method, preset.model_seeds[0])][1]) is not None:
+                    traces[key] = trace
                 summary = summarize(per_model, horizon)
                 for metric, value in summary.items():
                     results[metric][key][method] = value

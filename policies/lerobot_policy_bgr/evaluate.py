@@ -53,11 +53,16 @@ def evaluate(
     batch_size: int = 8,
     task: str = "",
     desc: str = "eval",
+    progress: Callable[[int], None] | None = None,
 ) -> list[EpisodeOutcome]:
-    """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch)."""
+    """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch).
+
+    ``progress`` (called with the number of episodes just finished) replaces the progress bar, for callers that
+    run several evaluations at once and show one bar for all.
+    """
     max_total = max_total_steps or 3 * horizon
     out: list[EpisodeOutcome] = []
-    bar = tqdm(total=len(seeds), desc=desc, leave=False)
+    bar = tqdm(total=len(seeds), desc=desc, leave=False, disable=progress is not None)
     for start in range(0, len(seeds), batch_size):
         chunk = seeds[start : start + batch_size]
         n = len(chunk)
@@ -128,6 +133,8 @@ def evaluate(
                 )
             )
         bar.update(n)
+        if progress is not None:
+            progress(n)
     bar.close()
     return out
 

@@ -1,0 +1,172 @@
+"""The benchmark's tasks and named presets: what each preset collects, trains and evaluates.
+
+Presets differ in scale (demos, training steps, model seeds, episodes) and in what the policies see; each
+Franka preset is one base setup with a few fields replaced, so the difference between presets reads off here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+METHODS = ("base", "interval", "bgr_no_skew", "bgr")
+
+
+@dataclass(frozen=True)
+class Task:
+    """How the benchmark builds one env type: its EnvConfig, bgr geometry, collection obs and horizon."""
+
+    config: str  # "module:EnvConfig class"
+    geometry: str  # "module:BGR_GEOMETRY"
+    horizon: int
+
+
+TASKS = {
+    "bgr_point": Task("lerobot_bgr_envs.configs:BGRPointEnv", "lerobot_bgr_envs.point:BGR_GEOMETRY", 150),
+    "bgr_caddy": Task("lerobot_bgr_envs.configs:BGRCaddyEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 600),
+    "bgr_objectlift": Task(
+        "lerobot_bgr_envs.configs:BGRObjectLiftEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 400
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Preset:
+    tasks: dict[str, tuple[str, ...]]  # env type -> evaluated variants
+    demos: int
+    base_steps: int
+    value_steps: int
+    model_seeds: tuple[int, ...]
+    episodes: int  # per method, variant and model seed
+    horizon: int | None = None  # None: each task's own (the paper's)
+    batch_size: int = 8
+    obs_type: str = "state"  # what the demos record and the policies see
+    image_size: int = 84
+    base_args: tuple[str, ...] = field(default_factory=tuple)
+    value_args: tuple[str, ...] = field(default_factory=tuple)
+    bgr_args: dict = field(default_factory=dict)  # BGRConfig overrides (e.g. k, num_samples)
+    train_batch_size: int = 64
+    demos_by_task: dict[str, int] = field(default_factory=dict)  # overrides ``demos`` per env type
+
+    def num_demos(self, env_type: str) -> int:
+        return self.demos_by_task.get(env_type, self.demos)
+
+    def horizon_of(self, env_type: str) -> int:
+        return self.horizon or TASKS[env_type].horizon
+
+
+_MINMAX = (
+    '--policy.normalization_mapping={"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", "VISUAL": "MEAN_STD"}'
+)
+_POINT_BASE = (
+    "--policy.horizon=16",
+    "--policy.n_action_steps=8",
+    "--policy.n_obs_steps=2",
+    "--policy.down_dims=[32,64,128]",
+    "--policy.noise_scheduler_type=DDIM",
+    "--policy.num_inference_steps=10",
+    # lerobot-train replaces --optimizer.* with the policy's preset (use_policy_training_preset), so the base's
+    # learning rate is the diffusion preset's 1e-4 (cosine, 500 warm-up steps); spelled out here
+    "--policy.optimizer_lr=1e-4",
+    _MINMAX,
+)
+_POINT_VALUE = (
+    "--policy.value_inputs=state",
+    "--policy.hidden_dims=[128,128]",
+    "--policy.dropout=0.0",
+    "--policy.optimizer_lr=1e-3",
+)
+# state-only Franka policies for CPU: the diffusion base reads proprio + privileged object state
+_FRANKA_STATE_BASE = (
+    "--policy.horizon=16",
+    "--policy.n_action_steps=8",
+    "--policy.n_obs_steps=2",
+    "--policy.down_dims=[64,128,256]",
+    "--policy.noise_scheduler_type=DDIM",
+    "--policy.num_inference_steps=10",
+    "--policy.optimizer_lr=1e-4",
+    _MINMAX,
+)
+_FRANKA_STATE_VALUE = (
+    "--policy.value_inputs=state",
+    "--policy.hidden_dims=[256,256]",
+    "--policy.dropout=0.0",
+    "--policy.optimizer_lr=1e-3",
+)
+# the paper's models: cameras through ResNet-18 (no downloadable weights here: trained from scratch), predict 24
+# actions and execute 16; the value head reads the images
+_PAPER_BASE = (
+    "--policy.horizon=24",
+    "--policy.n_action_steps=16",
+    "--policy.n_obs_steps=2",
+    "--policy.vision_backbone=resnet18",
+    "--policy.crop_shape=[76,76]",
+    "--policy.noise_scheduler_type=DDIM",
+    "--policy.num_inference_steps=10",
+)
+_PAPER_VALUE = ("--policy.value_inputs=images",)
+
+_SMOKE = dict(model_seeds=(0,), episodes=2, batch_size=2)
+# the Franka comparison: CaddyGrasp train/test and SimObjectLift train/test/adversarial, state-only policies
+_FRANKA = Preset(
+    {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("train", "test", "adversarial")},
+    demos=500,
+    base_steps=20000,
+    value_steps=4000,
+    model_seeds=(0, 1, 2),
+    episodes=100,  # the paper's 3 model seeds x 100 trials
+    base_args=_FRANKA_STATE_BASE,
+    value_args=_FRANKA_STATE_VALUE,
+)
+_POINT = Preset(
+    {"bgr_point": ("train", "test")},
+    demos=300,
+    base_steps=6000,
+    value_steps=2000,
+    model_seeds=(0, 1, 2),
+    episodes=100,
+    base_args=_POINT_BASE,
+    value_args=_POINT_VALUE,
+)
+
+PRESETS = {
+    # plumbing only: minutes on a laptop CPU; the numbers mean nothing
+    "smoke": replace(_POINT, tasks={"bgr_point": ("test",)}, demos=20, base_steps=40, value_steps=20, **_SMOKE),
+    # the same plumbing on the robosuite tasks (a CI test): a few demos, a few steps, short episodes
+    "smoke_franka": replace(
+        _FRANKA,
+        tasks={"bgr_caddy": ("test",), "bgr_objectlift": ("adversarial",)},
+        demos=4,
+        base_steps=10,
+        value_steps=10,
+        horizon=40,
+        train_batch_size=8,
+        **_SMOKE,
+    ),
+    # CPU-sized comparison on PointGoals
+    "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
+    # CPU-sized comparison on the paper's simulated tasks (<= 90 min on 2 cores): the variants where BGR should
+    # help (and CaddyGrasp-train, to see the base policy's competence), one model seed
+    "quick": replace(
+        _FRANKA,
+        tasks={"bgr_caddy": ("train", "test"), "bgr_objectlift": ("test", "adversarial")},
+        demos=200,
+        base_steps=2000,
+        value_steps=800,
+        model_seeds=(0,),
+        episodes=16,
+    ),
+    # PointGoals at the paper's scale of trials (3 model seeds x 100 start states)
+    "full_point": _POINT,
+    # state-only Franka comparison at the paper's scale of trials, for a bigger CPU box
+    "full": _FRANKA,
+    # the paper's setup: cameras, ResNet-18, chunks of 24/16, the paper's demo counts; meant for a GPU
+    "paper": replace(
+        _FRANKA,
+        base_steps=100_000,
+        value_steps=10_000,
+        obs_type="pixels_state",
+        base_args=_PAPER_BASE,
+        value_args=_PAPER_VALUE,
+        demos_by_task={"bgr_objectlift": 3600},
+    ),
+}
