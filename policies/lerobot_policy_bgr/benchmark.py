@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# one DataLoader worker when there is a spare core: LeRobotDataset's delta-timestamp queries cost about as much
+# as a diffusion update on CPU (data_s 0.25 s vs updt_s 0.23 s per batch of 64), so they overlap
+_TRAIN_WORKERS = 1 if (os.cpu_count() or 1) > 1 else 0
+
+
 def _log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
@@ -62,7 +67,7 @@ def _train(
         f"--output_dir={out}",
         f"--steps={steps}",
         f"--batch_size={batch_size}",
-        "--num_workers=0",
+        f"--num_workers={_TRAIN_WORKERS}",
         f"--log_freq={max(1, steps // 5)}",
         f"--save_freq={steps}",
         "--env_eval_freq=0",

@@ -76,6 +76,10 @@ _POINT_VALUE = (
     "--policy.optimizer_lr=1e-3",
 )
 # state-only Franka policies for CPU: the diffusion base reads proprio + privileged object state
+# lr 1e-3, not the diffusion preset's 1e-4: on a CPU budget of a few thousand steps, 1e-4 left the base at 0.12
+# success on CaddyGrasp-train (its gripper command chattered across 0, dropping the caddy); 1e-3 gave 0.56 at
+# 2000 steps (16 matched train seeds each; see benchmarks/results/quick/README.md). Executing 12 of 16 predicted
+# actions instead of 8 gave 0.31 with the same weights.
 _FRANKA_STATE_BASE = (
     "--policy.horizon=16",
     "--policy.n_action_steps=8",
@@ -83,7 +87,7 @@ _FRANKA_STATE_BASE = (
     "--policy.down_dims=[64,128,256]",
     "--policy.noise_scheduler_type=DDIM",
     "--policy.num_inference_steps=10",
-    "--policy.optimizer_lr=1e-4",
+    "--policy.optimizer_lr=1e-3",
     _MINMAX,
 )
 _FRANKA_STATE_VALUE = (
@@ -144,13 +148,12 @@ PRESETS = {
     ),
     # CPU-sized comparison on PointGoals
     "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
-    # CPU-sized comparison on the paper's simulated tasks (<= 90 min on 2 cores): the variants where BGR should
-    # help (and CaddyGrasp-train, to see the base policy's competence), one model seed
+    # CPU-sized comparison on the paper's simulated tasks and all their variants (<= 90 min on 2 cores), one
+    # model seed
     "quick": replace(
         _FRANKA,
-        tasks={"bgr_caddy": ("train", "test"), "bgr_objectlift": ("test", "adversarial")},
         demos=200,
-        base_steps=2000,
+        base_steps=3000,
         value_steps=800,
         model_seeds=(0,),
         episodes=16,
