@@ -1,12 +1,13 @@
 """Record one BGR episode that triggers, recovers and retries into a rerun file, from a benchmark run's models.
 
-    python examples/rerun_episode.py --bench benchmarks/results/quick --env bgr_caddy --variant test \
+    python examples/rerun_episode.py --bench outputs/bench_quick --env bgr_caddy --variant test \
         --out benchmarks/results/quick/bgr_caddy_test_episode.rrd
 
-Tries the benchmark's matched start states in order and keeps the first episode with at least one trigger that
-then succeeds (``--allow-failure``: else the last one that triggered). The recording holds what the bgr policy
-logs (value distribution, progress test, triggers, candidate chunks and the chosen one, avoidance points) plus the
-env's camera frame every ``--frame-every`` steps. Open it with ``rerun <file.rrd>``.
+Tries the benchmark's matched start states (those where its bgr episode retried and succeeded first) and keeps the
+first episode with at least one trigger that then succeeds (``--allow-failure``: else the last one that
+triggered). The recording holds what the bgr policy logs (value distribution, progress test, triggers, candidate
+chunks and the chosen one, avoidance points) plus the env's camera frame every ``--frame-every`` steps. Open it
+with ``rerun <file.rrd>``.
 """
 
 from __future__ import annotations
@@ -63,7 +64,12 @@ def main() -> None:
     for part in (base, value):
         if not (part / "config.json").is_file():
             raise FileNotFoundError(f"no trained checkpoint at {part}; run the benchmark with --output {args.bench}")
-    start_states = results["success"][f"{args.env}/{args.variant}"]["bgr"]["seeds"]
+    key = f"{args.env}/{args.variant}"
+    start_states = results["success"][key]["bgr"]["seeds"]
+    # first the start states where the benchmark's bgr episode triggered and then succeeded; a single-env rollout
+    # draws different diffusion noise than the benchmark's batch of envs, so this raises the odds, no more
+    bench = {e["seed"]: e for e in results["episodes"][key]["bgr"][0]}
+    start_states.sort(key=lambda s: not (bench[s]["success"] and bench[s]["recoveries"] > 0))
     torch.set_num_threads(1)
     for seed in start_states[: args.tries]:
         torch.manual_seed(seed0)

@@ -25,6 +25,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_policy_bgr.benchmark",
         "Demos -> lerobot-train -> base / interval / bgr_no_skew / bgr on matched seeds -> results and figures",
     ),
+    "select-adversarial": (
+        "lerobot_policy_bgr.select_adversarial",
+        "Pick SimObjectLift's adversarial objects: the novel ones a trained base policy lifts least often",
+    ),
     "value-report": (
         "lerobot_policy_bgr.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",

@@ -226,3 +226,20 @@ def test_expert_success_on_train_variants(cls, expert):
     rate = np.mean([ok for ok, _ in results])
     assert rate >= 0.9, results
     env.close()
+
+
+def test_objectlift_objects_override_replaces_the_split():
+    from lerobot_bgr_envs.configs import BGRObjectLiftEnv
+    from lerobot_bgr_envs.objects import candidate_pool, lookup
+
+    picked = [o.id for o in candidate_pool(4)[2:4]]
+    assert [lookup(i) for i in picked] == list(candidate_pool(4)[2:4])  # a pool id names the same draw at any size
+    env = SimObjectLiftEnv("adversarial", objects=tuple(picked))
+    seen = {env.reset(seed=s)[1]["object_id"] for s in range(12)}
+    env.close()
+    assert seen == set(picked)
+    assert BGRObjectLiftEnv(task="adversarial", objects=picked).gym_kwargs["objects"] == tuple(picked)
+    with pytest.raises(ValueError, match="unknown SimObjectLift object id 'pool999_box'"):
+        BGRObjectLiftEnv(task="adversarial", objects=["pool999_box"])
+    with pytest.raises(ValueError, match="objects is empty"):
+        SimObjectLiftEnv("test", objects=())

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from lerobot_bgr_envs.caddy import CaddyGraspEnv
 from lerobot_bgr_envs.experts import CaddyExpert
+from lerobot_bgr_envs.objects import candidate_pool
 from lerobot_bgr_envs.teleop import DeviceTeleop, record_teleop
 
 CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1"}
@@ -147,6 +148,19 @@ def test_collect_train_eval_on_franka_env(env_type, tmp_path):
     )
     ckpt = train_out / "checkpoints" / "last" / "pretrained_model"
 
+    objects = []
+    if env_type == "bgr_objectlift":
+        # the paper's adversarial selection with this (barely trained) base: every pool object tried, the least
+        # successful kept, then evaluated through lerobot-eval's --env.objects
+        sel = tmp_path / "adversarial.json"
+        run(["lerobot_bgr.cli", "select-adversarial", "--base", str(ckpt), "--out", str(sel), "--pool", "3",
+             "--n", "2", "--episodes", "2", "--horizon", "6"])  # fmt: skip
+        selection = json.loads(sel.read_text())
+        assert set(selection["success"]) == {o.id for o in candidate_pool(3)}
+        assert all(0 <= r <= 1 for r in selection["success"].values()) and len(selection["selected"]) == 2
+        assert [selection["success"][i] for i in selection["selected"]] == sorted(selection["success"].values())[:2]
+        objects = [f"--env.objects=[{','.join(selection['selected'])}]"]
+
     eval_out = tmp_path / "eval"
     run(
         [
@@ -162,6 +176,7 @@ def test_collect_train_eval_on_franka_env(env_type, tmp_path):
             "--eval.use_async_envs=true",
             "--policy.device=cpu",
             f"--output_dir={eval_out}",
+            *objects,
         ]
     )
     info = json.loads((eval_out / "eval_info.json").read_text())

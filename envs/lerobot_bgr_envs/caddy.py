@@ -49,9 +49,10 @@ AFFORDANCE_NAMES = tuple(a.name for a in AFFORDANCES)
 # A barrier is a thin slab over its affordance: wider than the open fingers across (they straddle the part),
 # as long as the part plus a finger width, ``BARRIER_CLEARANCE`` above the grasp point. Small and low, so it
 # stops fingers reaching around that affordance but not the arm on its way to another one. At 5 cm the centre
-# handle's slab topped out 1.3 cm above the start pose and a trained base policy, which rises less cleanly than
-# the expert, clipped it on its way across to the free rims (7 of 8 test seeds); at 3 cm it tops out below the
-# start pose and still sits 1.2 cm above the handle's top, so the fingers cannot straddle it.
+# handle's slab topped out 1.3 cm above the start pose, and a trained base policy, which rises less cleanly than
+# the expert, touched it with the end effector at z = 1.03 m on its way across to the right rim (seeds it lifted
+# by that rim on train); at 3 cm it tops out below the start pose and still sits 1.2 cm above the handle's top,
+# so the fingers cannot straddle it.
 BARRIER_HALF_WIDTH, BARRIER_HALF_HEIGHT, BARRIER_MARGIN = 0.06, 0.01, 0.015
 BARRIER_CLEARANCE = 0.03
 GRIPPER_ONLY_BIT = 2  # contact bit that only the gripper's collision geoms carry

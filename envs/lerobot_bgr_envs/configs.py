@@ -150,7 +150,10 @@ class BGRCaddyEnv(_PluginEnv):
 @EnvConfig.register_subclass("bgr_objectlift")
 @dataclass
 class BGRObjectLiftEnv(_PluginEnv):
-    """SimObjectLift (``lerobot_bgr_envs.objectlift``): ``--env.type=bgr_objectlift --env.task=adversarial``."""
+    """SimObjectLift (``lerobot_bgr_envs.objectlift``): ``--env.type=bgr_objectlift --env.task=adversarial``.
+
+    ``objects``: catalogue ids that replace the split's objects (e.g. ``lerobot-bgr select-adversarial``'s pick).
+    """
 
     GYM_ID: ClassVar[str] = OBJECTLIFT_ID
 
@@ -159,12 +162,19 @@ class BGRObjectLiftEnv(_PluginEnv):
     episode_length: int = 400
     obs_type: str = "state"
     image_size: int = 84
+    objects: list[str] | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=_franka_features_map)
 
     def __post_init__(self) -> None:
         from lerobot_bgr_envs.objectlift import TASKS, SimObjectLiftEnv
+        from lerobot_bgr_envs.objects import lookup
 
         if self.task not in TASKS:
             raise ValueError(f"unknown bgr_objectlift task {self.task!r}; expected one of {TASKS}")
+        for object_id in self.objects or ():
+            lookup(object_id)  # an unknown id fails here, with the config, not in the env workers
         self.features = _franka_features(self.obs_type, SimObjectLiftEnv.ENV_STATE_DIM, self.image_size)
+
+    def _task_kwargs(self) -> dict:
+        return {} if self.objects is None else {"objects": tuple(self.objects)}

@@ -115,18 +115,22 @@ class SimObjectLiftEnv(FrankaGymEnv):
     """SimObjectLift: ``task`` = ``train`` / ``test`` / ``adversarial`` object split.
 
     The episode's object is drawn from the split by the seed (or given: ``options={"object_id": ...}``), from
-    a stream separate from the start state's. ``environment_state`` = object position (3), quaternion wxyz
-    (4), half extents (3). Success: lifted 6 cm off the table and held for ``hold_steps`` steps.
+    a stream separate from the start state's. ``objects`` (catalogue ids) replaces the split's list, e.g. with
+    the adversarial set that ``lerobot-bgr select-adversarial`` picked for a trained base policy.
+    ``environment_state`` = object position (3), quaternion wxyz (4), half extents (3). Success: lifted 6 cm off
+    the table and held for ``hold_steps`` steps.
     """
 
     TASKS = TASKS
     ENV_STATE_DIM = 10
     task_description = "lift the object"
 
-    def __init__(self, task: str = "train", **kw) -> None:
+    def __init__(self, task: str = "train", objects: tuple[str, ...] | None = None, **kw) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown task variant {task!r} for SimObjectLiftEnv; expected one of {TASKS}")
-        self.objects = catalogue(task)
+        if objects is not None and not len(objects):
+            raise ValueError("objects is empty: give catalogue ids, or None for the split's own objects")
+        self.objects = catalogue(task) if objects is None else tuple(lookup(i) for i in objects)
         self._first = self.objects[0]
         super().__init__(task, **kw)
 

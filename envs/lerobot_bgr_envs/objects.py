@@ -108,9 +108,16 @@ def select_adversarial(
     return sorted(scored, key=lambda s: s[1])[:n]
 
 
-def lookup(object_id: str) -> ObjectSpec:
-    for split in SPLITS:
-        for spec in catalogue(split):
-            if spec.id == object_id:
-                return spec
-    raise ValueError(f"unknown SimObjectLift object id {object_id!r}; ids look like 'tra007_box' (see catalogue())")
+def lookup(object_id: str, pool_size: int = 200) -> ObjectSpec:
+    """The object with this id, from any split or the first ``pool_size`` candidate-pool draws."""
+    if object_id.startswith("pool"):  # the pool's i-th draw does not depend on the pool's size
+        specs = candidate_pool(pool_size)
+    else:
+        specs = tuple(spec for split in SPLITS for spec in catalogue(split))
+    for spec in specs:
+        if spec.id == object_id:
+            return spec
+    raise ValueError(
+        f"unknown SimObjectLift object id {object_id!r}; ids look like 'tra007_box' or 'pool012_tee' (see catalogue()"
+        " and candidate_pool())"
+    )

@@ -78,8 +78,8 @@ _POINT_VALUE = (
 # state-only Franka policies for CPU: the diffusion base reads proprio + privileged object state
 # lr 1e-3, not the diffusion preset's 1e-4: on a CPU budget of a few thousand steps, 1e-4 left the base at 0.12
 # success on CaddyGrasp-train (its gripper command chattered across 0, dropping the caddy); 1e-3 gave 0.56 at
-# 2000 steps (16 matched train seeds each; see benchmarks/results/quick/README.md). Executing 12 of 16 predicted
-# actions instead of 8 gave 0.31 with the same weights.
+# 2000 steps (16 matched train seeds each; benchmarks/base_sweep.py, results/earlier/README.md). Executing 12 of
+# 16 predicted actions instead of 8 gave 0.31 with the same weights.
 _FRANKA_STATE_BASE = (
     "--policy.horizon=16",
     "--policy.n_action_steps=8",

@@ -1,0 +1,100 @@
+"""``lerobot-bgr select-adversarial``: the paper's adversarial SimObjectLift objects for a trained base policy.
+
+The paper's appendix: "we run a search over a set of novel objects and pick the objects that yielded the lowest
+success rates on the base policy". Every object of the candidate pool (novel: neither train nor test draws) is
+tried ``--episodes`` times by the bare base policy on matched start states; the ``--n`` with the lowest success
+rate are written to ``--out`` with every object's rate, and can be evaluated with
+``--env.type=bgr_objectlift --env.task=adversarial --env.objects='[...]'``. The built-in ``adversarial`` split is
+chosen by construction instead (objects.py), so that a split exists before any policy does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+from pathlib import Path
+
+from tqdm import tqdm
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--base", required=True, help="a trained base policy checkpoint (pretrained_model dir)")
+    parser.add_argument("--out", type=Path, required=True, help="where the selection (JSON) is written")
+    parser.add_argument("--pool", type=int, default=50, help="candidate objects to try (candidate_pool's first)")
+    parser.add_argument("--n", type=int, default=10, help="how many objects to keep")
+    parser.add_argument("--episodes", type=int, default=4, help="tries per object (matched start states)")
+    parser.add_argument("--horizon", type=int, default=400, help="policy steps per try (the paper's 400)")
+    parser.add_argument("--eval-seed", type=int, default=200_000, help="first start-state seed")
+    parser.add_argument("--device", default="cpu")
+
+
+def _load_base(path: str, device: str):
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+
+    from lerobot_policy_bgr.bgr.subpolicies import load_sub_policy
+
+    config = PreTrainedConfig.from_pretrained(path)
+    config.device = device
+    with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
+        return load_sub_policy(path, config, get_policy_class(config.type), "base", device)
+
+
+def _env_kwargs(config) -> dict:
+    """The SimObjectLift observation the base was trained on, read off its input features."""
+    from lerobot.configs.types import FeatureType
+    from lerobot.utils.constants import OBS_ENV_STATE
+
+    visual = [f for f in config.input_features.values() if f.type is FeatureType.VISUAL]
+    if not visual:
+        return {"obs_type": "state"}
+    obs_type = "pixels_state" if OBS_ENV_STATE in config.input_features else "pixels"
+    return {"obs_type": obs_type, "image_size": int(visual[0].shape[-1])}
+
+
+def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    from lerobot_bgr_envs.objectlift import SimObjectLiftEnv
+    from lerobot_bgr_envs.objects import candidate_pool, select_adversarial
+    from lerobot_policy_bgr.evaluate import evaluate
+
+    if args.n > args.pool:
+        raise ValueError(f"--n {args.n} is more than the --pool {args.pool} objects it is picked from")
+    torch.set_num_threads(1)
+    base = _load_base(args.base, args.device)
+    env_kwargs = _env_kwargs(base.policy.config)
+    pool = candidate_pool(args.pool)
+    seeds = list(range(args.eval_seed, args.eval_seed + args.episodes))
+    rates: dict[str, float] = {}
+    for spec in tqdm(pool, desc="candidate objects"):
+        torch.manual_seed(0)
+        outcomes = evaluate(
+            base.policy,
+            base.preprocessor,
+            base.postprocessor,
+            lambda spec=spec: SimObjectLiftEnv("adversarial", objects=(spec.id,), **env_kwargs),
+            seeds,
+            horizon=args.horizon,
+            batch_size=len(seeds),
+            progress=lambda n: None,  # one bar over objects is enough
+        )
+        rates[spec.id] = sum(o.success for o in outcomes) / len(outcomes)
+    picked = select_adversarial(pool, lambda spec: rates[spec.id], n=args.n)
+    selection = {
+        "base": str(args.base),
+        "episodes_per_object": args.episodes,
+        "horizon": args.horizon,
+        "seeds": seeds,
+        "success": rates,
+        "selected": [spec.id for spec, _ in picked],
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(selection, indent=1))
+    for spec, rate in picked:
+        print(f"{spec.id:>20}  success {rate:.2f}  mu {spec.friction:.2f}  priority {spec.priority}")
+    ids = ",".join(selection["selected"])
+    print(f"wrote {args.out}; evaluate with --env.type=bgr_objectlift --env.task=adversarial --env.objects='[{ids}]'")
+    return selection
