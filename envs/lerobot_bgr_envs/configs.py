@@ -115,33 +115,53 @@ def _franka_features_map() -> dict[str, str]:
     }
 
 
+@dataclass
+class _FrankaEnv(_PluginEnv):
+    """CaddyGrasp and SimObjectLift: the same robot, action, observation types and checks."""
+
+    ENV_CLASS: ClassVar[str]  # "module:Class", imported when the config is built (robosuite is slow to import)
+
+    task: str | None = "train"
+    fps: int = 20
+    obs_type: str = "state"
+    image_size: int = 84
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=_franka_features_map)
+
+    def _env_class(self):
+        import importlib
+
+        module, name = self.ENV_CLASS.split(":")
+        return getattr(importlib.import_module(module), name)
+
+    def _check_task_fields(self, env_cls) -> None:
+        """Each task's own fields, checked at config time so a typo fails before any env worker starts."""
+
+    def __post_init__(self) -> None:
+        env_cls = self._env_class()
+        if self.task not in env_cls.TASKS:
+            raise ValueError(f"unknown {self.type} task {self.task!r}; expected one of {env_cls.TASKS}")
+        self._check_task_fields(env_cls)
+        self.features = _franka_features(self.obs_type, env_cls.ENV_STATE_DIM, self.image_size)
+
+
 @EnvConfig.register_subclass("bgr_caddy")
 @dataclass
-class BGRCaddyEnv(_PluginEnv):
+class BGRCaddyEnv(_FrankaEnv):
     """CaddyGrasp (``lerobot_bgr_envs.caddy``): ``--env.type=bgr_caddy --env.task=test``.
 
     ``blocked``: affordances behind the invisible barrier in ``test`` (None: the default two).
     """
 
     GYM_ID: ClassVar[str] = CADDY_ID
+    ENV_CLASS: ClassVar[str] = "lerobot_bgr_envs.caddy:CaddyGraspEnv"
 
-    task: str | None = "train"
-    fps: int = 20
     episode_length: int = 600
-    obs_type: str = "state"
-    image_size: int = 84
     blocked: list[str] | None = None
-    features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=_franka_features_map)
 
-    def __post_init__(self) -> None:
-        from lerobot_bgr_envs.caddy import TASKS, CaddyGraspEnv
-
-        if self.task not in TASKS:
-            raise ValueError(f"unknown bgr_caddy task {self.task!r}; expected one of {TASKS}")
+    def _check_task_fields(self, env_cls) -> None:
         if self.blocked is not None:
-            CaddyGraspEnv._check_blocked(self.blocked)
-        self.features = _franka_features(self.obs_type, CaddyGraspEnv.ENV_STATE_DIM, self.image_size)
+            env_cls._check_blocked(self.blocked)
 
     def _task_kwargs(self) -> dict:
         return {} if self.blocked is None else {"blocked": tuple(self.blocked)}
@@ -149,32 +169,23 @@ class BGRCaddyEnv(_PluginEnv):
 
 @EnvConfig.register_subclass("bgr_objectlift")
 @dataclass
-class BGRObjectLiftEnv(_PluginEnv):
+class BGRObjectLiftEnv(_FrankaEnv):
     """SimObjectLift (``lerobot_bgr_envs.objectlift``): ``--env.type=bgr_objectlift --env.task=adversarial``.
 
     ``objects``: catalogue ids that replace the split's objects (e.g. ``lerobot-bgr select-adversarial``'s pick).
     """
 
     GYM_ID: ClassVar[str] = OBJECTLIFT_ID
+    ENV_CLASS: ClassVar[str] = "lerobot_bgr_envs.objectlift:SimObjectLiftEnv"
 
-    task: str | None = "train"
-    fps: int = 20
     episode_length: int = 400
-    obs_type: str = "state"
-    image_size: int = 84
     objects: list[str] | None = None
-    features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=_franka_features_map)
 
-    def __post_init__(self) -> None:
-        from lerobot_bgr_envs.objectlift import TASKS, SimObjectLiftEnv
+    def _check_task_fields(self, env_cls) -> None:
         from lerobot_bgr_envs.objects import lookup
 
-        if self.task not in TASKS:
-            raise ValueError(f"unknown bgr_objectlift task {self.task!r}; expected one of {TASKS}")
         for object_id in self.objects or ():
-            lookup(object_id)  # an unknown id fails here, with the config, not in the env workers
-        self.features = _franka_features(self.obs_type, SimObjectLiftEnv.ENV_STATE_DIM, self.image_size)
+            lookup(object_id)
 
     def _task_kwargs(self) -> dict:
         return {} if self.objects is None else {"objects": tuple(self.objects)}
