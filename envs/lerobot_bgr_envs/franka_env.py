@@ -33,6 +33,11 @@ R_REF = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # column
 # there, so a retract to it puts the policy back in distribution. (A home 9 cm higher, above the travel height,
 # left the value head reading ~0.3 there and the base policy hesitating: BGR re-triggered at home over and over.)
 HOME_POSITION = (-0.10, 0.0, 1.01)
+# ... and the gripper's orientation there, in the action's ``r`` convention (measured: mean over 40 start states
+# -0.125, 0.001, 0.004; std 0.035 about x from the joint noise). The exact top-down r = 0, which the demos only
+# pass through once they have turned to a grasp, read as "above the grasp, about to descend": after every
+# retract to it the base policy went straight down where it stood and the value head read ~0.5 there.
+HOME_ROTATION = (-0.125, 0.0, 0.0)
 RETRACT_HEIGHT = 0.10
 WORKSPACE_LOW = np.array([-0.35, -0.40, TABLE_OFFSET[2] + 0.0])
 WORKSPACE_HIGH = np.array([0.35, 0.40, TABLE_OFFSET[2] + 0.55])
@@ -50,7 +55,7 @@ BGR_GEOMETRY = dict(
     lift_axis=2,
     lift_height=RETRACT_HEIGHT,
     home_position=HOME_POSITION,
-    home_rotation=(0.0, 0.0, 0.0),
+    home_rotation=HOME_ROTATION,
 )
 
 
