@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 from lerobot_bgr_envs import CADDY_ID, OBJECTLIFT_ID
 from lerobot_bgr_envs.caddy import AFFORDANCE_NAMES, DEFAULT_BLOCKED, CaddyGraspEnv
 from lerobot_bgr_envs.experts import CaddyExpert, ObjectLiftExpert
-from lerobot_bgr_envs.franka_env import HOME_POSITION, tool_to_world_rotvec, topdown_rotvec
+from lerobot_bgr_envs.franka_env import HOME_POSITION, HOME_ROTATION, tool_to_world_rotvec, topdown_rotvec
 from lerobot_bgr_envs.objectlift import SimObjectLiftEnv
 from lerobot_bgr_envs.objects import SPLIT_SIZES, catalogue, select_adversarial
 
@@ -115,14 +115,18 @@ def test_failure_flag_marks_barrier_contact():
     env.close()
 
 
-def test_home_pose_is_reachable_top_down():
+def test_recovery_home_is_the_demos_start_pose_and_reachable():
+    """The retract must put the policy back in distribution: home = where every episode (and so every demo) starts."""
     env = CaddyGraspEnv("train")
+    starts = np.array([env.reset(seed=s)[0]["agent_pos"][:6] for s in range(10)])
+    np.testing.assert_allclose(starts[:, :3].mean(0), HOME_POSITION, atol=0.01)
+    np.testing.assert_allclose(starts[:, 3:].mean(0), HOME_ROTATION, atol=0.03)
+    action = np.concatenate([HOME_POSITION, HOME_ROTATION, [-1.0]]).astype(np.float32)
     env.reset(seed=0)
-    action = np.concatenate([HOME_POSITION, [0.0, 0.0, 0.0], [-1.0]]).astype(np.float32)
     for _ in range(60):
         obs, *_ = env.step(action)
     np.testing.assert_allclose(obs["agent_pos"][:3], HOME_POSITION, atol=0.01)
-    np.testing.assert_allclose(obs["agent_pos"][3:6], 0.0, atol=0.05)  # r is relative to top-down
+    np.testing.assert_allclose(obs["agent_pos"][3:6], HOME_ROTATION, atol=0.02)
     env.close()
 
 
