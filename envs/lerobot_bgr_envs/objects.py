@@ -12,6 +12,7 @@ rank a pool of novel objects by the base policy's success and keep the hardest.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -84,6 +85,7 @@ def _draw(rng: np.random.Generator, idx: int, prefix: str, hard: bool = False) -
                       priority=1 if hard else 0, rgba=rgba)  # fmt: skip
 
 
+@functools.cache  # pure and immutable: lookup() and every env reset with an object_id reuse it
 def catalogue(split: str) -> tuple[ObjectSpec, ...]:
     """The fixed objects of a split (same list on every machine and every call)."""
     if split not in SPLITS:
@@ -92,6 +94,7 @@ def catalogue(split: str) -> tuple[ObjectSpec, ...]:
     return tuple(_draw(rng, i, split[:3], hard=split == "adversarial") for i in range(SPLIT_SIZES[split]))
 
 
+@functools.cache
 def candidate_pool(n: int = 50, hard_fraction: float = 0.5) -> tuple[ObjectSpec, ...]:
     """Novel objects (neither train nor test draws) from which :func:`select_adversarial` picks."""
     rng = np.random.default_rng(SPLIT_SEEDS["pool"])
