@@ -25,6 +25,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_policy_bgr.benchmark",
         "Demos -> lerobot-train -> base / interval / bgr_no_skew / bgr on matched seeds -> results and figures",
     ),
+    "calibrate": (
+        "lerobot_policy_bgr.calibrate",
+        "Pick bgr's progress_ratio from successful base-policy rollouts (the base's own pace, not the experts')",
+    ),
     "select-adversarial": (
         "lerobot_policy_bgr.select_adversarial",
         "Pick SimObjectLift's adversarial objects: the novel ones a trained base policy lifts least often",

@@ -99,6 +99,53 @@ def test_one_env_recovering_does_not_disturb_another(ckpts):
     assert bool(st.fresh[0]) and not bool(st.fresh[1])
 
 
+def test_record_values_traces_base_mode_rollouts_per_episode(ckpts):
+    policy, pre, post = make_bgr(*ckpts, mode="base", record_values=True)
+    assert not policy.make_controller(1).needs_values  # base mode alone would not run the value head
+    traces = []
+    outcomes = evaluate(
+        policy, pre, post, lambda: PointGoalsEnv(task="test"), [0, 1, 2], horizon=12, batch_size=2, value_traces=traces
+    )
+    assert [len(t) for t in traces] == [o.steps for o in outcomes] == [12, 12, 12]
+    assert all(t.shape[-1] == 50 and torch.allclose(t.sum(-1), torch.ones(len(t))) for t in traces)
+    # the last batch (seed 2 alone) is still readable after the rollout; it is what the value head says there
+    torch.testing.assert_close(policy.value_trace()[:, 0], traces[2])
+    env = PointGoalsEnv(task="test")
+    obs, _ = env.reset(seed=2)
+    batch = preprocess_observation({k: v[None] for k, v in obs.items()})
+    batch["task"] = ["reach"]
+    torch.testing.assert_close(policy._value_distribution(pre(batch))[0], traces[2][0])
+    with pytest.raises(ValueError, match="record_values"):
+        make_bgr(*ckpts, mode="base")[0].value_trace()
+
+
+def test_calibrate_cli_writes_the_ratio_it_prints(ckpts, tmp_path, capsys):
+    import argparse
+
+    from lerobot_policy_bgr import calibrate
+
+    args = argparse.Namespace(
+        base=str(ckpts[0]),
+        value=str(ckpts[1]),
+        env="bgr_point",
+        out=tmp_path / "cal.json",
+        episodes=3,
+        seed=5,
+        horizon=10,
+        k=None,
+        n_std=None,
+        quantile=0.0,
+        margin=0.9,
+        batch_size=2,
+    )
+    record = calibrate.run(args)
+    assert json.loads(args.out.read_text()) == json.loads(json.dumps(record))
+    assert record["seeds"] == [5, 6, 7] and record["k"] == 8  # the point task's bgr look-back
+    # random-weight policies never reach a goal in 10 steps: nothing to calibrate on, the paper's ratio stays
+    assert record["base_success"] == 0 and record["progress_ratio"] == 1.0 and "no successful" in record["reason"]
+    assert "--policy.progress_ratio=1.000" in capsys.readouterr().out
+
+
 def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     policy, _, _ = make_bgr(*ckpts, mode="bgr_no_skew", num_samples=3)
     policy.save_pretrained(tmp_path / "bgr")

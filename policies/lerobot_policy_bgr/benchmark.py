@@ -16,7 +16,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS, TASKS, Preset
@@ -27,6 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", type=Path, required=True, help="working and results directory")
     parser.add_argument("--data-root", type=Path, default=None, help="reuse demo datasets under this directory")
     parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
+    parser.add_argument(
+        "--calibration-seed",
+        type=int,
+        default=200_000,
+        help="first start-state seed of the base rollouts that calibrate progress_ratio (train variant)",
+    )
     parser.add_argument(
         "--workers",
         type=int,
@@ -108,7 +114,9 @@ def _env_config(env_type: str, variant: str, preset: Preset):
     return _load(TASKS[env_type].config)(**kw)
 
 
-def _make_bgr(env_type: str, variant: str, base: Path, value: Path, mode: str, preset: Preset):
+def _make_bgr(
+    env_type: str, variant: str, base: Path, value: Path, mode: str, preset: Preset, overrides: dict | None = None
+):
     from lerobot.configs.types import FeatureType
     from lerobot.envs.utils import env_to_policy_features
 
@@ -124,7 +132,7 @@ def _make_bgr(env_type: str, variant: str, base: Path, value: Path, mode: str, p
         mode=mode,
         input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
         output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
-        **(_load(TASKS[env_type].geometry) | preset.bgr_args),
+        **(_load(TASKS[env_type].geometry) | preset.bgr_args | (overrides or {})),
     )
     pre, post = make_bgr_pre_post_processors(cfg)
     return BGRPolicy(cfg), pre, post
@@ -153,9 +161,16 @@ class _EvalJob:
     preset: Preset
     eval_seeds: list[int]
     horizon: int
+    overrides: dict = field(default_factory=dict)  # BGRConfig fields, e.g. the calibrated progress_ratio
+    part: int = 0  # tells apart jobs that split one evaluation's seeds
 
-    def __call__(self, progress=None) -> tuple[list, list[dict] | None]:
-        """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure)."""
+    @property
+    def key(self) -> tuple[str, str, int, int]:
+        return self.variant, self.method, self.seed, self.part
+
+    def __call__(self, progress=None) -> tuple[list, list | None]:
+        """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure); with
+        ``record_values`` in ``overrides``, every episode's value distributions instead (calibration)."""
         import torch
 
         from lerobot_policy_bgr.evaluate import evaluate
@@ -163,7 +178,10 @@ class _EvalJob:
         torch.set_num_threads(1)
         torch.manual_seed(self.seed)  # per job, so a job's result does not depend on which worker ran it
         with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints one line per weights file loaded
-            policy, pre, post = _make_bgr(self.env_type, self.variant, self.base, self.value, self.method, self.preset)
+            policy, pre, post = _make_bgr(
+                self.env_type, self.variant, self.base, self.value, self.method, self.preset, self.overrides
+            )
+        values = [] if self.overrides.get("record_values") else None
         outcomes = evaluate(
             policy,
             pre,
@@ -174,7 +192,10 @@ class _EvalJob:
             batch_size=self.preset.batch_size,
             desc=f"{self.env_type}/{self.variant} {self.method} model {self.seed}",
             progress=progress,
+            value_traces=values,
         )
+        if values is not None:
+            return outcomes, values
         trace = None
         if self.method == "bgr":
             # the last batch's records, cut where each episode ended (finished envs keep stepping)
@@ -187,7 +208,7 @@ def _job_in_worker(job: _EvalJob, queue) -> tuple[list, list[dict] | None]:
     return job(progress=queue.put)
 
 
-def _run_jobs(jobs: list[_EvalJob], workers: int) -> dict[tuple[str, str, int], tuple[list, list[dict] | None]]:
+def _run_jobs(jobs: list[_EvalJob], workers: int) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
     """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes."""
     from tqdm import tqdm
 
@@ -195,7 +216,7 @@ def _run_jobs(jobs: list[_EvalJob], workers: int) -> dict[tuple[str, str, int], 
     label = f"{jobs[0].env_type}: {len(jobs)} evaluations"
     if workers <= 1:
         with tqdm(total=total, desc=label) as bar:
-            return {(j.variant, j.method, j.seed): j(progress=bar.update) for j in jobs}
+            return {j.key: j(progress=bar.update) for j in jobs}
     import multiprocessing as mp
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
@@ -217,10 +238,48 @@ def _run_jobs(jobs: list[_EvalJob], workers: int) -> dict[tuple[str, str, int], 
                 for f in [f for f in pending if f.done()]:
                     pending.discard(f)
                     j = futures[f]
-                    results[(j.variant, j.method, j.seed)] = f.result()  # re-raises a worker's error here
+                    results[j.key] = f.result()  # re-raises a worker's error here
             while not q.empty():
                 bar.update(q.get())
     return results
+
+
+def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, horizon: int, workers: int) -> dict:
+    """Per model seed: ``progress_ratio`` from successful base rollouts on ``train`` (lerobot_bgr.calibration).
+
+    The rollouts use their own start states (``first_seed`` on), not the evaluation's. Where no base rollout
+    succeeds there is nothing to calibrate on and the paper's ratio (1) stays, with the reason recorded.
+    """
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+    from lerobot_policy_bgr.calibrate import calibration_record
+
+    seeds = list(range(first_seed, first_seed + preset.calibration_episodes))
+    half = (len(seeds) + 1) // 2  # two jobs per model, so both workers help with one model seed
+    parts = [p for p in (seeds[:half], seeds[half:]) if p]
+    jobs = [
+        _EvalJob(env_type, "train", "base", seed, *models[seed], preset, part, horizon, {"record_values": True}, i)
+        for seed in preset.model_seeds
+        for i, part in enumerate(parts)
+    ]
+    done = _run_jobs(jobs, workers)
+    out = {}
+    for seed, (_, value) in models.items():
+        outcomes, traces = [], []
+        for i in range(len(parts)):
+            o, t = done[("train", "base", seed, i)]
+            outcomes += o
+            traces += t
+        cfg = BGRConfig(**(preset.bgr_args | {"mode": "bgr"}))  # the monitor's k and n_std, as bgr runs them
+        rate = cfg.expected_progress_per_step or PreTrainedConfig.from_pretrained(str(value)).expected_progress_per_step
+        record = calibration_record(outcomes, traces, k=cfg.k, n_std=cfg.n_std, rate=rate)
+        _log(
+            f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f} from "
+            f"{record['n_rollouts']} successful base rollouts on train ({len(seeds)} tried)"
+        )
+        out[seed] = record
+    return out
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -287,9 +346,24 @@ def run(args: argparse.Namespace) -> dict:
                     preset.train_batch_size,
                 ),
             )
+        ratio = {seed: {} for seed in preset.model_seeds}
+        if preset.calibration_episodes:
+            cal = _calibrate(env_type, models, preset, args.calibration_seed, horizon, args.workers)
+            results.setdefault("calibration", {})[env_type] = cal
+            ratio = {seed: {"progress_ratio": c["progress_ratio"]} for seed, c in cal.items()}
         eval_seeds = list(range(args.eval_seed, args.eval_seed + preset.episodes))
         jobs = [
-            _EvalJob(env_type, variant, method, seed, *models[seed], preset, eval_seeds, horizon)
+            _EvalJob(
+                env_type,
+                variant,
+                method,
+                seed,
+                *models[seed],
+                preset,
+                eval_seeds,
+                horizon,
+                ratio[seed] if method.startswith("bgr") else {},
+            )
             for variant in variants
             for method in METHODS
             for seed in preset.model_seeds
@@ -301,8 +375,8 @@ def run(args: argparse.Namespace) -> dict:
                 results[metric][key] = {}
             results["episodes"][key] = {}
             for method in METHODS:
-                per_model = [done[(variant, method, seed)][0] for seed in preset.model_seeds]
-                if (trace := done[(variant, method, preset.model_seeds[0])][1]) is not None:
+                per_model = [done[(variant, method, seed, 0)][0] for seed in preset.model_seeds]
+                if (trace := done[(variant, method, preset.model_seeds[0], 0)][1]) is not None:
                     traces[key] = trace
                 summary = summarize(per_model, horizon)
                 for metric, value in summary.items():

@@ -46,6 +46,9 @@ class Preset:
     bgr_args: dict = field(default_factory=dict)  # BGRConfig overrides (e.g. k, num_samples)
     train_batch_size: int = 64
     demos_by_task: dict[str, int] = field(default_factory=dict)  # overrides ``demos`` per env type
+    # base rollouts on ``train`` that calibrate the monitor's progress_ratio to the base's pace (0: the paper's
+    # ratio 1; see lerobot_bgr.calibration)
+    calibration_episodes: int = 16
 
     def num_demos(self, env_type: str) -> int:
         return self.demos_by_task.get(env_type, self.demos)
@@ -109,7 +112,7 @@ _PAPER_BASE = (
 )
 _PAPER_VALUE = ("--policy.value_inputs=images",)
 
-_SMOKE = dict(model_seeds=(0,), episodes=2, batch_size=2)
+_SMOKE = dict(model_seeds=(0,), episodes=2, batch_size=2, calibration_episodes=2)
 # the Franka comparison: CaddyGrasp train/test and SimObjectLift train/test/adversarial, state-only policies
 _FRANKA = Preset(
     {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("train", "test", "adversarial")},

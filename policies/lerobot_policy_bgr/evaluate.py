@@ -54,11 +54,13 @@ def evaluate(
     task: str = "",
     desc: str = "eval",
     progress: Callable[[int], None] | None = None,
+    value_traces: list | None = None,
 ) -> list[EpisodeOutcome]:
     """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch).
 
     ``progress`` (called with the number of episodes just finished) replaces the progress bar, for callers that
-    run several evaluations at once and show one bar for all.
+    run several evaluations at once and show one bar for all. ``value_traces``, a list, receives each episode's
+    value distributions ``[steps, B]`` up to its end (a bgr policy with ``record_values``).
     """
     max_total = max_total_steps or 3 * horizon
     out: list[EpisodeOutcome] = []
@@ -113,6 +115,9 @@ def evaluate(
             if done.all():
                 break
         envs.close()
+        if value_traces is not None:
+            trace = policy.value_trace()  # [steps, n, B]; finished envs kept stepping (masked): cut at each end
+            value_traces.extend(trace[: steps[i], i].clone() for i in range(n))
         ctrl = getattr(policy, "controller", None)
         for i, seed in enumerate(chunk):
             # the vector env keeps stepping finished envs (masked): count only what happened before the end

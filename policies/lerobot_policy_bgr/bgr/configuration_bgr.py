@@ -73,6 +73,9 @@ class BGRConfig(PreTrainedConfig):
     interval_steps: int | None = None  # None: mean demo length + interval_buffer (the paper's tuning)
     interval_buffer: int = 20
     max_recoveries: int | None = 20
+    # run the value head every step in every mode and keep its distributions (policy.value_trace()): the
+    # benchmark calibrates progress_ratio on base-mode rollouts with it (lerobot_bgr.calibration)
+    record_values: bool = False
 
     skew_action_dims: tuple[int, ...] = (0, 1, 2)
     avoid_state_key: str = OBS_STATE

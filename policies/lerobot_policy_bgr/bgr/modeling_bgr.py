@@ -34,6 +34,7 @@ class _RolloutState:
         self.fresh = torch.ones(num_envs, dtype=torch.bool)  # history must restart from the next obs
         self.last_action: Tensor | None = None
         self.records: list[StepRecord] = []
+        self.value_probs: list[Tensor] = []  # [num_envs, B] per step, with ``record_values``
 
     def push_history(self, obs: dict[str, Tensor]) -> None:
         """Append this step's (normalised) base inputs; envs flagged fresh get the obs copied n_obs times."""
@@ -76,6 +77,7 @@ class BGRPolicy(PreTrainedPolicy):
         self._state: _RolloutState | None = None
         self._rerun = None
         self._last_records: list[StepRecord] = []
+        self._last_value_probs: list[Tensor] = []
 
     # ------------------------------------------------------------------------------------ construction
     @property
@@ -143,11 +145,22 @@ class BGRPolicy(PreTrainedPolicy):
         """Step records of the current rollout (of the last one right after a reset), all envs."""
         return self._state.records if self._state is not None else self._last_records
 
+    def value_trace(self) -> Tensor:
+        """``[steps, num_envs, B]`` value distributions of the current (or, right after a reset, the last)
+        rollout; needs ``record_values`` (base and interval modes do not run the value head otherwise)."""
+        if not self.config.record_values:
+            raise ValueError("value_trace needs --policy.record_values=true")
+        probs = self._state.value_probs if self._state is not None else self._last_value_probs
+        if not probs:
+            raise ValueError("no rollout steps recorded yet")
+        return torch.stack(probs)
+
     # -------------------------------------------------------------------------------------- rollout
     def reset(self) -> None:
         """A new batched rollout: all per-env state goes (lerobot-eval calls this once per rollout)."""
         if self._state is not None:
             self._last_records = self._state.records
+            self._last_value_probs = self._state.value_probs
         self._state = None
 
     def _check_finite(self, batch: dict[str, Tensor]) -> None:
@@ -189,7 +202,9 @@ class BGRPolicy(PreTrainedPolicy):
         st, ctrl, cfg = self._state, self._state.controller, self.config
         self._check_finite(batch)
         st.push_history(self._base_inputs(batch))
-        probs = self._value_distribution(batch) if ctrl.needs_values else None
+        probs = self._value_distribution(batch) if ctrl.needs_values or cfg.record_values else None
+        if cfg.record_values:
+            st.value_probs.append(probs)
 
         # Lines 6-10: judge the step; on a trigger drop the queue and plan the retract.
         state = batch[cfg.avoid_state_key].cpu().float()

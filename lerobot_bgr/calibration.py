@@ -1,0 +1,99 @@
+"""Calibrating the progress threshold to the base policy's own pace (a departure from the paper).
+
+The paper compares the upper bound of ``V(s_t) - V(s_{t-k})`` with the progress an *expert* makes in ``k``
+steps (``progress_ratio = 1``). That presumes the base policy moves at the experts' pace in every window of
+``k`` steps. A base trained on a small budget often does not: on CaddyGrasp our CPU-trained base hovers and
+lifts at about 60 % of the scripted expert's speed, so the rule fires on attempts that go on to succeed.
+
+This module picks ``progress_ratio`` from value traces of *successful* base-policy rollouts on the training
+distribution: the largest ratio (at most the paper's 1) under which the monitor would have let all but a
+``quantile`` fraction of them finish, times a ``margin``. A real stall (no progress, or lost progress) has an
+upper bound of about ``n_std`` standard deviations, well below a calibrated threshold; a slow but working
+attempt stays above it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from lerobot_bgr.progress import _upper_bound, validate_distribution
+
+
+def min_progress_ratio(probs: Tensor, k: int, n_std: float, expected_progress_per_step: float) -> float:
+    """Smallest ``upper_bound(p_t, p_{t-k}) / (k * rate)`` over one rollout's value distributions ``[T, B]``.
+
+    A :class:`~lerobot_bgr.monitor.ProgressMonitor` with ``progress_ratio`` ``r`` triggers on this rollout
+    (before its last step) iff ``r`` exceeds this number. ``inf`` when the rollout is shorter than ``k + 1``.
+    """
+    if not isinstance(probs, Tensor) or probs.ndim != 2:
+        raise ValueError(f"probs must be a [T, num_bins] tensor, got {getattr(probs, 'shape', type(probs))}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if not 0 < expected_progress_per_step <= 1:
+        raise ValueError(f"expected_progress_per_step must lie in (0, 1], got {expected_progress_per_step}")
+    validate_distribution(probs, "probs")
+    if probs.shape[0] <= k:
+        return math.inf
+    ub = _upper_bound(probs[k:].double(), probs[:-k].double(), n_std)
+    return float(ub.min()) / (k * expected_progress_per_step)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The chosen ratio and what it was chosen from (for the results file)."""
+
+    progress_ratio: float
+    per_rollout_min_ratio: list[float]  # one per successful rollout, in the order given
+    quantile: float
+    margin: float
+
+    def to_dict(self) -> dict:
+        return {
+            "progress_ratio": self.progress_ratio,
+            "n_rollouts": len(self.per_rollout_min_ratio),
+            "per_rollout_min_ratio": self.per_rollout_min_ratio,
+            "quantile": self.quantile,
+            "margin": self.margin,
+        }
+
+
+def calibrate_progress_ratio(
+    successful_traces: Sequence[Tensor],
+    *,
+    k: int,
+    n_std: float,
+    expected_progress_per_step: float,
+    quantile: float = 0.0,
+    margin: float = 0.9,
+) -> Calibration:
+    """``progress_ratio`` that spares the successful rollouts: ``min(1, margin * q-quantile of their minima)``.
+
+    ``successful_traces`` are value distributions ``[T, B]`` of base-policy rollouts that succeeded, each cut
+    at its success. With ``quantile = 0`` none of the rollouts that never lost progress would have triggered
+    (the slowest one sets the ratio). Rollouts that did lose progress are kept in the record, not used.
+    """
+    if not successful_traces:
+        raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
+    if not 0 <= quantile < 1:
+        raise ValueError(f"quantile must lie in [0, 1), got {quantile}")
+    if not 0 < margin <= 1:
+        raise ValueError(f"margin must lie in (0, 1], got {margin}")
+    minima = [min_progress_ratio(p, k, n_std, expected_progress_per_step) for p in successful_traces]
+    # a rollout that lost progress with confidence (minimum <= 0) triggers at any ratio: it made a mistake it
+    # recovered from by itself, and says nothing about how slow a working attempt may be
+    usable = torch.tensor([m for m in minima if 0 < m < math.inf], dtype=torch.float64)
+    if usable.numel() == 0:
+        if any(m == math.inf for m in minima):
+            return Calibration(1.0, minima, quantile, margin)  # all successes came within k steps
+        raise ValueError(
+            "every successful rollout lost progress with confidence at some step: no ratio would spare them; "
+            "check the value head (lerobot-bgr value-report) or keep the paper's progress_ratio = 1"
+        )
+    # "lower" picks an observed minimum, so the spared fraction is exact on the rollouts given
+    ratio = min(1.0, margin * float(torch.quantile(usable, quantile, interpolation="lower")))
+    return Calibration(ratio, minima, quantile, margin)

@@ -1,0 +1,123 @@
+"""``lerobot-bgr calibrate``: pick ``progress_ratio`` for a trained base + value head from base rollouts.
+
+The bare base policy runs on the env's ``train`` variant with the value head read at every step; the
+successful rollouts set the ratio (:func:`lerobot_bgr.calibration.calibrate_progress_ratio`). Use the printed
+value with ``lerobot-eval --policy.type=bgr ... --policy.progress_ratio=<ratio>``. This is a departure from the
+paper, which compares with the experts' pace (ratio 1); see the README's "Choices the paper leaves open".
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+from pathlib import Path
+
+ENVS = ("bgr_point", "bgr_caddy", "bgr_objectlift")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--base", required=True, help="trained diffusion checkpoint (pretrained_model dir)")
+    parser.add_argument("--value", required=True, help="trained bgr_value checkpoint (pretrained_model dir)")
+    parser.add_argument("--env", required=True, choices=ENVS, help="env type whose train variant is rolled out")
+    parser.add_argument("--out", type=Path, required=True, help="where the calibration (JSON) is written")
+    parser.add_argument("--episodes", type=int, default=16, help="base rollouts (their successes are used)")
+    parser.add_argument("--seed", type=int, default=200_000, help="first start-state seed (keep it off eval seeds)")
+    parser.add_argument("--horizon", type=int, default=None, help="policy steps per rollout (default: the task's)")
+    parser.add_argument("--k", type=int, default=None, help="monitor look-back (default: the task's bgr setting)")
+    parser.add_argument("--n-std", type=float, default=None, help="monitor upper bound width (default: 2, the paper's)")
+    parser.add_argument("--quantile", type=float, default=0.0, help="fraction of slow successes allowed to be cut")
+    parser.add_argument("--margin", type=float, default=0.9, help="factor below the spared rollouts' minimum")
+    parser.add_argument("--batch-size", type=int, default=8)
+
+
+def calibration_record(outcomes, traces, *, k, n_std, rate, quantile=0.0, margin=0.9) -> dict:
+    """What the results keep: the ratio, what it came from, or why the paper's 1 stays."""
+    from lerobot_bgr.calibration import calibrate_progress_ratio
+
+    record = {
+        "seeds": [o.seed for o in outcomes],
+        "base_success": sum(o.success for o in outcomes) / len(outcomes),
+        "k": k,
+        "n_std": n_std,
+        "expected_progress_per_step": rate,
+    }
+    try:
+        cal = calibrate_progress_ratio(
+            [t for o, t in zip(outcomes, traces, strict=True) if o.success],
+            k=k,
+            n_std=n_std,
+            expected_progress_per_step=rate,
+            quantile=quantile,
+            margin=margin,
+        )
+        return record | cal.to_dict()
+    except ValueError as err:
+        return record | {"progress_ratio": 1.0, "n_rollouts": 0, "reason": str(err)}
+
+
+def run(args: argparse.Namespace) -> dict:
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.configs.types import FeatureType
+    from lerobot.envs.utils import env_to_policy_features
+
+    from lerobot_policy_bgr.benchmark import _env_config, _load, _make_env
+    from lerobot_policy_bgr.benchmark_presets import TASKS, Preset
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+    from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
+    from lerobot_policy_bgr.evaluate import evaluate
+    from lerobot_policy_bgr.select_adversarial import _env_kwargs
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    torch.set_num_threads(1)
+    base_cfg = PreTrainedConfig.from_pretrained(args.base)
+    obs = _env_kwargs(base_cfg)  # the observation the base was trained on
+    preset = Preset(
+        {args.env: ("train",)}, 0, 0, 0, (0,), 0, obs_type=obs["obs_type"], image_size=obs.get("image_size", 84)
+    )
+    feats = env_to_policy_features(_env_config(args.env, "train", preset))
+    monitor = {name: v for name, v in (("k", args.k), ("n_std", args.n_std)) if v is not None}
+    cfg = BGRConfig(
+        device="cpu",
+        base_policy_path=args.base,
+        value_policy_path=args.value,
+        mode="base",
+        record_values=True,
+        input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
+        output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
+        **(_load(TASKS[args.env].geometry) | monitor),
+    )
+    rate = cfg.value.expected_progress_per_step
+    if rate is None:
+        raise ValueError(f"value head {args.value} records no demo length: it was not trained by this plugin")
+    pre, post = make_bgr_pre_post_processors(cfg)
+    with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
+        policy = BGRPolicy(cfg)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    traces: list = []
+    torch.manual_seed(0)
+    outcomes = evaluate(
+        policy,
+        pre,
+        post,
+        _make_env(args.env, "train", preset),
+        seeds,
+        horizon=args.horizon or TASKS[args.env].horizon,
+        batch_size=args.batch_size,
+        desc=f"{args.env}/train base rollouts",
+        value_traces=traces,
+    )
+    record = calibration_record(
+        outcomes, traces, k=cfg.k, n_std=cfg.n_std, rate=rate, quantile=args.quantile, margin=args.margin
+    )
+    record |= {"base": args.base, "value": args.value, "env": args.env}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1))
+    why = record.get("reason", f"from {record['n_rollouts']} successful base rollouts of {len(seeds)}")
+    print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {args.out}")
+    print(f"evaluate with: lerobot-eval --policy.type=bgr ... --policy.progress_ratio={record['progress_ratio']:.3f}")
+    return record

@@ -1,0 +1,134 @@
+"""Calibrating progress_ratio on successful rollouts, checked against the ProgressMonitor it configures."""
+
+import math
+
+import pytest
+import torch
+from conftest import gaussian_bins
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lerobot_bgr import ProgressMonitor
+from lerobot_bgr.calibration import calibrate_progress_ratio, min_progress_ratio
+
+T = 100
+RATE = 1 / T
+
+
+def first_trigger(probs, ratio, k=20, n_std=2.0):
+    """Brute force: feed the rollout to a monitor, step by step; index of the first trigger or None."""
+    m = ProgressMonitor(k=k, n_std=n_std, expected_progress_per_step=RATE, progress_ratio=ratio)
+    for t, p in enumerate(probs):
+        if m.update(p.unsqueeze(0))[0]:
+            return t
+    return None
+
+
+def rollout(speeds, stall=0):
+    """A value stream moving at a piecewise pace (fraction of the expert's), with an optional stall."""
+    prog, x = [], 0.0
+    for s in speeds:
+        x = min(1.0, x + s * RATE)
+        prog.append(x)
+    prog[len(prog) // 2 : len(prog) // 2] = [prog[len(prog) // 2]] * stall
+    return gaussian_bins(prog, std_bins=1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    speeds=st.lists(st.floats(0.3, 1.6), min_size=25, max_size=90),
+    stall=st.integers(0, 15),
+    k=st.integers(2, 20),
+)
+def test_min_ratio_is_the_monitors_tipping_point(speeds, stall, k):
+    probs = rollout(speeds, stall)
+    r = min_progress_ratio(probs, k, 2.0, RATE)
+    if math.isinf(r):
+        assert len(probs) <= k
+        return
+    slack = 1e-3 * abs(r) + 1e-5  # the monitor runs in float32
+    if r - slack > 0:
+        assert first_trigger(probs, r - slack, k) is None  # just below: the rollout finishes untouched
+    assert first_trigger(probs, max(r, 0) + slack, k) is not None  # just above: it is cut
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.lists(st.floats(0.4, 1.5), min_size=30, max_size=80), min_size=1, max_size=6))
+def test_calibrated_ratio_spares_every_successful_rollout(pace_lists):
+    traces = [rollout(p) for p in pace_lists]
+    cal = calibrate_progress_ratio(traces, k=20, n_std=2.0, expected_progress_per_step=RATE, margin=0.9)
+    assert 0 < cal.progress_ratio <= 1
+    assert all(first_trigger(p, cal.progress_ratio) is None for p in traces)
+
+
+def test_slow_base_gets_a_lower_ratio_and_a_stall_still_triggers():
+    slow = [rollout([0.6] * 160) for _ in range(3)]  # a working base at 60 % of the expert's pace
+    assert all(first_trigger(p, 1.0) is not None for p in slow)  # the paper's threshold cuts all of them
+    cal = calibrate_progress_ratio(slow, k=20, n_std=2.0, expected_progress_per_step=RATE)
+    assert 0.3 < cal.progress_ratio < 0.9
+    assert all(first_trigger(p, cal.progress_ratio) is None for p in slow)
+    stuck = rollout([0.6] * 40 + [0.0] * 60)  # the same pace, then no progress
+    assert first_trigger(stuck, cal.progress_ratio) is not None
+
+
+def test_never_stricter_than_the_paper():
+    fast = [rollout([1.6] * 60)]
+    assert calibrate_progress_ratio(fast, k=20, n_std=2.0, expected_progress_per_step=RATE).progress_ratio == 1.0
+
+
+def test_quantile_lets_the_slowest_rollouts_be_cut():
+    traces = [rollout([s] * 80) for s in (0.5, 0.7, 0.9, 1.1)]
+    strict = calibrate_progress_ratio(traces, k=20, n_std=2.0, expected_progress_per_step=RATE)
+    loose = calibrate_progress_ratio(
+        traces, k=20, n_std=2.0, expected_progress_per_step=RATE, quantile=0.34
+    )  # 2nd of 4
+    assert loose.progress_ratio > strict.progress_ratio
+    cut = [first_trigger(p, loose.progress_ratio) is not None for p in traces]
+    assert cut == [True, False, False, False]
+
+
+def test_rollouts_that_lost_progress_are_recorded_not_used():
+    lost = gaussian_bins([0.1 * i for i in range(5)] + [0.1] * 30 + [0.5 + 0.01 * i for i in range(40)], 1.0)
+    ok = rollout([0.6] * 120)
+    cal = calibrate_progress_ratio([lost, ok], k=20, n_std=2.0, expected_progress_per_step=RATE)
+    assert cal.per_rollout_min_ratio[0] <= 0 < cal.per_rollout_min_ratio[1]
+    assert cal.progress_ratio == pytest.approx(0.9 * cal.per_rollout_min_ratio[1])
+    assert cal.to_dict()["n_rollouts"] == 2
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"successful_traces": []}, "no successful rollouts"),
+        ({"quantile": 1.0}, "quantile"),
+        ({"margin": 0.0}, "margin"),
+        ({"successful_traces": [torch.full((30, 50), float("nan"))]}, "NaN"),
+        ({"successful_traces": [torch.ones(30)]}, r"\[T, num_bins\]"),
+    ],
+)
+def test_bad_input_is_named(kwargs, match):
+    args = {"successful_traces": [rollout([1.0] * 40)], "k": 20, "n_std": 2.0, "expected_progress_per_step": RATE}
+    with pytest.raises(ValueError, match=match):
+        calibrate_progress_ratio(**(args | kwargs))
+
+
+def test_all_successes_lost_progress_is_an_error():
+    lost = gaussian_bins([0.5] * 10 + [0.1] * 30, 1.0)
+    with pytest.raises(ValueError, match="lost progress"):
+        calibrate_progress_ratio([lost], k=20, n_std=2.0, expected_progress_per_step=RATE)
+
+
+def test_calibration_record_uses_successes_only_and_explains_a_fallback():
+    from lerobot_policy_bgr.calibrate import calibration_record
+    from lerobot_policy_bgr.evaluate import EpisodeOutcome
+
+    slow, stuck = rollout([0.6] * 150), rollout([0.6] * 30 + [0.0] * 100)
+    outcomes = [
+        EpisodeOutcome(seed=s, success=ok, steps=150, policy_steps=150, recoveries=0)
+        for s, ok in ((7, True), (8, False))
+    ]
+    rec = calibration_record(outcomes, [slow, stuck], k=20, n_std=2.0, rate=RATE)
+    assert rec["seeds"] == [7, 8] and rec["base_success"] == 0.5 and rec["n_rollouts"] == 1
+    assert rec["progress_ratio"] == pytest.approx(0.9 * min_progress_ratio(slow, 20, 2.0, RATE))
+    none = calibration_record(outcomes[1:], [stuck], k=20, n_std=2.0, rate=RATE)
+    assert none["progress_ratio"] == 1.0 and none["n_rollouts"] == 0 and "no successful" in none["reason"]
