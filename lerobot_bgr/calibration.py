@@ -2,8 +2,9 @@
 
 The paper compares the upper bound of ``V(s_t) - V(s_{t-k})`` with the progress an *expert* makes in ``k``
 steps (``progress_ratio = 1``). That presumes the base policy moves at the experts' pace in every window of
-``k`` steps. A base trained on a small budget often does not: on CaddyGrasp our CPU-trained base hovers and
-lifts at about 60 % of the scripted expert's speed, so the rule fires on attempts that go on to succeed.
+``k`` steps. A base trained on a small budget often does not: in a per-step dump of one CaddyGrasp-train episode our
+CPU-trained base hovered about 10 steps at the grasp pose and lifted at about 60 % of the value head's expert
+rate, so the rule fired on attempts that went on to succeed.
 
 This module picks ``progress_ratio`` from value traces of *successful* base-policy rollouts on the training
 distribution: the largest ratio (at most the paper's 1) under which the monitor would have let all but a

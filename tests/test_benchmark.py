@@ -38,6 +38,11 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys
         table = (tmp_path / "results.md").read_text()
         assert f"{key} success" in table and "bgr_no_skew" in table
         assert (tmp_path / f"trace_{key.replace('/', '_')}.png").stat().st_size > 5_000
+    for env_type in {k.split("/")[0] for k in keys}:
+        (cal,) = results["calibration"][env_type].values()  # one model seed
+        assert cal["seeds"] == [200_000, 200_001]  # its own start states, not the evaluation's
+        assert 0 < cal["progress_ratio"] <= 1 and ("reason" in cal) == (cal["n_rollouts"] == 0)
+        assert f"progress_ratio on {env_type}, calibrated on train" in table
     figs = ["success.png", "trigger_times.png"] + (
         ["grasp_points_bgr_caddy_test.png"] if preset == "smoke_franka" else []
     )

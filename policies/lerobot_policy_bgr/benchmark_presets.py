@@ -48,7 +48,7 @@ class Preset:
     demos_by_task: dict[str, int] = field(default_factory=dict)  # overrides ``demos`` per env type
     # base rollouts on ``train`` that calibrate the monitor's progress_ratio to the base's pace (0: the paper's
     # ratio 1; see lerobot_bgr.calibration)
-    calibration_episodes: int = 16
+    calibration_episodes: int = 32
 
     def num_demos(self, env_type: str) -> int:
         return self.demos_by_task.get(env_type, self.demos)

@@ -41,6 +41,14 @@ def markdown_table(results: dict) -> str:
         "failure (env info `failure`) to its trigger; unflagged triggers came in attempts where the env flagged no "
         "failure (an upper bound on false triggers: the policy can also stall in ways the env does not flag)."
     )
+    for env_type, per_model in results.get("calibration", {}).items():
+        parts = [
+            f"model {seed}: {c['progress_ratio']:.3f} from {c['n_rollouts']} successful of {len(c['seeds'])} base "
+            f"rollouts (seeds {c['seeds'][0]}..{c['seeds'][-1]})" + (f"; {c['reason']}" if "reason" in c else "")
+            for seed, c in per_model.items()
+        ]
+        lines.append("")
+        lines.append(f"`bgr` / `bgr_no_skew` progress_ratio on {env_type}, calibrated on train: " + "; ".join(parts))
     return "\n".join(lines)
 
 

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--value", required=True, help="trained bgr_value checkpoint (pretrained_model dir)")
     parser.add_argument("--env", required=True, choices=ENVS, help="env type whose train variant is rolled out")
     parser.add_argument("--out", type=Path, required=True, help="where the calibration (JSON) is written")
-    parser.add_argument("--episodes", type=int, default=16, help="base rollouts (their successes are used)")
+    parser.add_argument("--episodes", type=int, default=32, help="base rollouts (their successes are used)")
     parser.add_argument("--seed", type=int, default=200_000, help="first start-state seed (keep it off eval seeds)")
     parser.add_argument("--horizon", type=int, default=None, help="policy steps per rollout (default: the task's)")
     parser.add_argument("--k", type=int, default=None, help="monitor look-back (default: the task's bgr setting)")
