@@ -53,10 +53,16 @@ class Calibration:
     quantile: float
     margin: float
 
+    @property
+    def n_used(self) -> int:
+        """Rollouts that set the ratio: those that never lost progress with confidence and ran past ``k``."""
+        return sum(0 < m < math.inf for m in self.per_rollout_min_ratio)
+
     def to_dict(self) -> dict:
         return {
             "progress_ratio": self.progress_ratio,
             "n_rollouts": len(self.per_rollout_min_ratio),
+            "n_used": self.n_used,
             "per_rollout_min_ratio": self.per_rollout_min_ratio,
             "quantile": self.quantile,
             "margin": self.margin,

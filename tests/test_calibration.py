@@ -93,7 +93,7 @@ def test_rollouts_that_lost_progress_are_recorded_not_used():
     cal = calibrate_progress_ratio([lost, ok], k=20, n_std=2.0, expected_progress_per_step=RATE)
     assert cal.per_rollout_min_ratio[0] <= 0 < cal.per_rollout_min_ratio[1]
     assert cal.progress_ratio == pytest.approx(0.9 * cal.per_rollout_min_ratio[1])
-    assert cal.to_dict()["n_rollouts"] == 2
+    assert cal.to_dict()["n_rollouts"] == 2 and cal.n_used == 1
 
 
 @pytest.mark.parametrize(
@@ -128,7 +128,7 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
         for s, ok in ((7, True), (8, False))
     ]
     rec = calibration_record(outcomes, [slow, stuck], k=20, n_std=2.0, rate=RATE)
-    assert rec["seeds"] == [7, 8] and rec["base_success"] == 0.5 and rec["n_rollouts"] == 1
+    assert rec["seeds"] == [7, 8] and rec["base_success"] == 0.5 and rec["n_rollouts"] == rec["n_used"] == 1
     assert rec["progress_ratio"] == pytest.approx(0.9 * min_progress_ratio(slow, 20, 2.0, RATE))
     none = calibration_record(outcomes[1:], [stuck], k=20, n_std=2.0, rate=RATE)
     assert none["progress_ratio"] == 1.0 and none["n_rollouts"] == 0 and "no successful" in none["reason"]

@@ -275,7 +275,7 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
         rate = cfg.expected_progress_per_step or PreTrainedConfig.from_pretrained(str(value)).expected_progress_per_step
         record = calibration_record(outcomes, traces, k=cfg.k, n_std=cfg.n_std, rate=rate)
         _log(
-            f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f} from "
+            f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f}, set by {record['n_used']} of "
             f"{record['n_rollouts']} successful base rollouts on train ({len(seeds)} tried)"
         )
         out[seed] = record

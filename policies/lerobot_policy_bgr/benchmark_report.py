@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +17,13 @@ from lerobot_bgr.telemetry import StepRecord  # noqa: E402
 
 METHODS = ("base", "interval", "bgr_no_skew", "bgr")
 COLORS = {"base": "gray", "interval": "tab:orange", "bgr_no_skew": "tab:cyan", "bgr": "tab:blue"}
+
+
+def _n_used(cal: dict) -> int:
+    """Rollouts that set a calibrated ratio (results written before ``n_used`` existed: from the minima)."""
+    if "n_used" in cal:
+        return cal["n_used"]
+    return sum(0 < m < math.inf for m in cal.get("per_rollout_min_ratio", []))
 
 
 def markdown_table(results: dict) -> str:
@@ -43,8 +51,9 @@ def markdown_table(results: dict) -> str:
     )
     for env_type, per_model in results.get("calibration", {}).items():
         parts = [
-            f"model {seed}: {c['progress_ratio']:.3f} from {c['n_rollouts']} successful of {len(c['seeds'])} base "
-            f"rollouts (seeds {c['seeds'][0]}..{c['seeds'][-1]})" + (f"; {c['reason']}" if "reason" in c else "")
+            f"model {seed}: {c['progress_ratio']:.3f}, set by {_n_used(c)} of {c['n_rollouts']} successful base "
+            f"rollouts of {len(c['seeds'])} (seeds {c['seeds'][0]}..{c['seeds'][-1]})"
+            + (f"; {c['reason']}" if "reason" in c else "")
             for seed, c in per_model.items()
         ]
         lines.append("")

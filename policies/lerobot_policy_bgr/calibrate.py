@@ -43,9 +43,10 @@ def calibration_record(outcomes, traces, *, k, n_std, rate, quantile=0.0, margin
         "n_std": n_std,
         "expected_progress_per_step": rate,
     }
+    successes = [t for o, t in zip(outcomes, traces, strict=True) if o.success]
     try:
         cal = calibrate_progress_ratio(
-            [t for o, t in zip(outcomes, traces, strict=True) if o.success],
+            successes,
             k=k,
             n_std=n_std,
             expected_progress_per_step=rate,
@@ -54,7 +55,7 @@ def calibration_record(outcomes, traces, *, k, n_std, rate, quantile=0.0, margin
         )
         return record | cal.to_dict()
     except ValueError as err:
-        return record | {"progress_ratio": 1.0, "n_rollouts": 0, "reason": str(err)}
+        return record | {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -117,7 +118,9 @@ def run(args: argparse.Namespace) -> dict:
     record |= {"base": args.base, "value": args.value, "env": args.env}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=1))
-    why = record.get("reason", f"from {record['n_rollouts']} successful base rollouts of {len(seeds)}")
+    why = record.get(
+        "reason", f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(seeds)}"
+    )
     print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {args.out}")
     print(f"evaluate with: lerobot-eval --policy.type=bgr ... --policy.progress_ratio={record['progress_ratio']:.3f}")
     return record
