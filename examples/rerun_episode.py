@@ -70,10 +70,14 @@ def main() -> None:
     # draws different diffusion noise than the benchmark's batch of envs, so this raises the odds, no more
     bench = {e["seed"]: e for e in results["episodes"][key]["bgr"][0]}
     start_states.sort(key=lambda s: not (bench[s]["success"] and bench[s]["recoveries"] > 0))
+    # the progress_ratio the benchmark calibrated for this model (absent in runs without calibration: the paper's 1)
+    calibrated = results.get("calibration", {}).get(args.env, {}).get(str(seed0))
+    overrides = {"progress_ratio": calibrated["progress_ratio"]} if calibrated else {}
+    print(f"progress_ratio {overrides.get('progress_ratio', 1.0):.3f}")
     torch.set_num_threads(1)
     for seed in start_states[: args.tries]:
         torch.manual_seed(seed0)
-        policy, pre, post = _make_bgr(args.env, args.variant, base, value, "bgr", preset)
+        policy, pre, post = _make_bgr(args.env, args.variant, base, value, "bgr", preset, overrides)
         policy.config.rerun = f"save:{args.out}"
         env = _make_env(args.env, args.variant, preset)()
         success, triggers = episode(policy, pre, post, env, seed, preset.horizon_of(args.env), args.frame_every)
