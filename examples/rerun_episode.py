@@ -1,7 +1,7 @@
 """Record one BGR episode that triggers, recovers and retries into a rerun file, from a benchmark run's models.
 
     python examples/rerun_episode.py --bench outputs/bench_quick --env bgr_caddy --variant test \
-        --out benchmarks/results/quick/bgr_caddy_test_episode.rrd
+        --out episode.rrd
 
 Tries the benchmark's matched start states (those where its bgr episode retried and succeeded first) and keeps the
 first episode with at least one trigger that then succeeds (``--allow-failure``: else the last one that
