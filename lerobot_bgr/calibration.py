@@ -3,14 +3,14 @@
 The paper compares the upper bound of ``V(s_t) - V(s_{t-k})`` with the progress an *expert* makes in ``k``
 steps (``progress_ratio = 1``). That presumes the base policy moves at the experts' pace in every window of
 ``k`` steps. A base trained on a small budget often does not: in a per-step dump of one CaddyGrasp-train episode our
-CPU-trained base hovered about 10 steps at the grasp pose and lifted at about 60 % of the value head's expert
-rate, so the rule fired on attempts that went on to succeed.
+CPU-trained base hovered about 10 steps at the grasp pose and lifted at about 60 % of the experts' rate (as the
+value head reads it), so the rule fired on attempts that went on to succeed.
 
 This module picks ``progress_ratio`` from value traces of *successful* base-policy rollouts on the training
 distribution: the largest ratio (at most the paper's 1) under which the monitor would have let all but a
 ``quantile`` fraction of them finish, times a ``margin``. A real stall (no progress, or lost progress) has an
-upper bound of about ``n_std`` standard deviations, well below a calibrated threshold; a slow but working
-attempt stays above it.
+upper bound of about ``n_std`` standard deviations, below a calibrated threshold (failed CaddyGrasp attempts:
+minima 0.035-0.066 against 0.146); a slow but working attempt stays above it.
 """
 
 from __future__ import annotations
