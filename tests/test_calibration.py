@@ -127,8 +127,9 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
         EpisodeOutcome(seed=s, success=ok, steps=150, policy_steps=150, recoveries=0)
         for s, ok in ((7, True), (8, False))
     ]
-    rec = calibration_record(outcomes, [slow, stuck], k=20, n_std=2.0, rate=RATE)
+    monitor = {"k": 20, "n_std": 2.0, "expected_progress_per_step": RATE}
+    rec = calibration_record(outcomes, [slow, stuck], monitor)
     assert rec["seeds"] == [7, 8] and rec["base_success"] == 0.5 and rec["n_rollouts"] == rec["n_used"] == 1
     assert rec["progress_ratio"] == pytest.approx(0.9 * min_progress_ratio(slow, 20, 2.0, RATE))
-    none = calibration_record(outcomes[1:], [stuck], k=20, n_std=2.0, rate=RATE)
+    none = calibration_record(outcomes[1:], [stuck], monitor)
     assert none["progress_ratio"] == 1.0 and none["n_rollouts"] == 0 and "no successful" in none["reason"]

@@ -170,7 +170,8 @@ class _EvalJob:
 
     def __call__(self, progress=None) -> tuple[list, list | None]:
         """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure); with
-        ``record_values`` in ``overrides``, every episode's value distributions instead (calibration)."""
+        ``record_values`` in ``overrides``, every episode's value distributions and the monitor's settings
+        instead (calibration)."""
         import torch
 
         from lerobot_policy_bgr.evaluate import evaluate
@@ -195,7 +196,7 @@ class _EvalJob:
             value_traces=values,
         )
         if values is not None:
-            return outcomes, values
+            return outcomes, (values, policy.monitor_kwargs())
         trace = None
         if self.method == "bgr":
             # the last batch's records, cut where each episode ended (finished envs keep stepping)
@@ -250,9 +251,6 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
     The rollouts use their own start states (``first_seed`` on), not the evaluation's. Where no base rollout
     succeeds there is nothing to calibrate on and the paper's ratio (1) stays, with the reason recorded.
     """
-    from lerobot.configs.policies import PreTrainedConfig
-
-    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
     from lerobot_policy_bgr.calibrate import calibration_record
 
     seeds = list(range(first_seed, first_seed + preset.calibration_episodes))
@@ -265,15 +263,13 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
     ]
     done = _run_jobs(jobs, workers)
     out = {}
-    for seed, (_, value) in models.items():
+    for seed in models:
         outcomes, traces = [], []
         for i in range(len(parts)):
-            o, t = done[("train", "base", seed, i)]
+            o, (t, monitor) = done[("train", "base", seed, i)]  # monitor: as bgr will run it on this model
             outcomes += o
             traces += t
-        cfg = BGRConfig(**(preset.bgr_args | {"mode": "bgr"}))  # the monitor's k and n_std, as bgr runs them
-        rate = cfg.expected_progress_per_step or PreTrainedConfig.from_pretrained(str(value)).expected_progress_per_step
-        record = calibration_record(outcomes, traces, k=cfg.k, n_std=cfg.n_std, rate=rate)
+        record = calibration_record(outcomes, traces, monitor)
         _log(
             f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f}, set by {record['n_used']} of "
             f"{record['n_rollouts']} successful base rollouts on train ({len(seeds)} tried)"

@@ -32,10 +32,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=8)
 
 
-def calibration_record(outcomes, traces, *, k, n_std, rate, quantile=0.0, margin=0.9) -> dict:
-    """What the results keep: the ratio, what it came from, or why the paper's 1 stays."""
+def _rate(monitor: dict) -> float:
+    if monitor["expected_progress_per_step"] is None:
+        raise ValueError(
+            "the value head records no demo length (not trained by this plugin): "
+            "set --policy.expected_progress_per_step"
+        )
+    return monitor["expected_progress_per_step"]
+
+
+def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9) -> dict:
+    """What the results keep: the ratio, what it came from, or why the paper's 1 stays.
+
+    ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`.
+    """
     from lerobot_bgr.calibration import calibrate_progress_ratio
 
+    k, n_std, rate = monitor["k"], monitor["n_std"], _rate(monitor)
     record = {
         "seeds": [o.seed for o in outcomes],
         "base_success": sum(o.success for o in outcomes) / len(outcomes),
@@ -46,12 +59,7 @@ def calibration_record(outcomes, traces, *, k, n_std, rate, quantile=0.0, margin
     successes = [t for o, t in zip(outcomes, traces, strict=True) if o.success]
     try:
         cal = calibrate_progress_ratio(
-            successes,
-            k=k,
-            n_std=n_std,
-            expected_progress_per_step=rate,
-            quantile=quantile,
-            margin=margin,
+            successes, k=k, n_std=n_std, expected_progress_per_step=rate, quantile=quantile, margin=margin
         )
         return record | cal.to_dict()
     except ValueError as err:
@@ -61,14 +69,9 @@ def calibration_record(outcomes, traces, *, k, n_std, rate, quantile=0.0, margin
 def run(args: argparse.Namespace) -> dict:
     import torch
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.configs.types import FeatureType
-    from lerobot.envs.utils import env_to_policy_features
 
-    from lerobot_policy_bgr.benchmark import _env_config, _load, _make_env
+    from lerobot_policy_bgr.benchmark import _make_bgr, _make_env
     from lerobot_policy_bgr.benchmark_presets import TASKS, Preset
-    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
-    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
-    from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
     from lerobot_policy_bgr.evaluate import evaluate
     from lerobot_policy_bgr.select_adversarial import _env_kwargs
 
@@ -80,24 +83,12 @@ def run(args: argparse.Namespace) -> dict:
     preset = Preset(
         {args.env: ("train",)}, 0, 0, 0, (0,), 0, obs_type=obs["obs_type"], image_size=obs.get("image_size", 84)
     )
-    feats = env_to_policy_features(_env_config(args.env, "train", preset))
     monitor = {name: v for name, v in (("k", args.k), ("n_std", args.n_std)) if v is not None}
-    cfg = BGRConfig(
-        device="cpu",
-        base_policy_path=args.base,
-        value_policy_path=args.value,
-        mode="base",
-        record_values=True,
-        input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
-        output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
-        **(_load(TASKS[args.env].geometry) | monitor),
-    )
-    rate = cfg.value.expected_progress_per_step
-    if rate is None:
-        raise ValueError(f"value head {args.value} records no demo length: it was not trained by this plugin")
-    pre, post = make_bgr_pre_post_processors(cfg)
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
-        policy = BGRPolicy(cfg)
+        policy, pre, post = _make_bgr(
+            args.env, "train", Path(args.base), Path(args.value), "base", preset, {"record_values": True} | monitor
+        )
+    _rate(policy.monitor_kwargs())  # before the rollouts, not after
     seeds = list(range(args.seed, args.seed + args.episodes))
     traces: list = []
     torch.manual_seed(0)
@@ -112,9 +103,7 @@ def run(args: argparse.Namespace) -> dict:
         desc=f"{args.env}/train base rollouts",
         value_traces=traces,
     )
-    record = calibration_record(
-        outcomes, traces, k=cfg.k, n_std=cfg.n_std, rate=rate, quantile=args.quantile, margin=args.margin
-    )
+    record = calibration_record(outcomes, traces, policy.monitor_kwargs(), quantile=args.quantile, margin=args.margin)
     record |= {"base": args.base, "value": args.value, "env": args.env}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=1))

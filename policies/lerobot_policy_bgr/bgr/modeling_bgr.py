@@ -88,10 +88,22 @@ class BGRPolicy(PreTrainedPolicy):
     def value_sub(self) -> SubPolicy:
         return self._value_io
 
+    def monitor_kwargs(self) -> dict:
+        """The ProgressMonitor's settings as this policy runs it (rate: the config's, else the value head's)."""
+        cfg = self.config
+        return {
+            "expected_progress_per_step": cfg.expected_progress_per_step
+            or self.value.config.expected_progress_per_step,
+            "k": cfg.k,
+            "n_std": cfg.n_std,
+            "progress_ratio": cfg.progress_ratio,
+            "num_bins": cfg.num_bins,
+        }
+
     def make_controller(self, num_envs: int) -> BGRController:
         cfg, vcfg = self.config, self.value.config
-        rate = cfg.expected_progress_per_step or vcfg.expected_progress_per_step
-        if cfg.mode in ("bgr", "bgr_no_skew") and rate is None:
+        monitor = self.monitor_kwargs()
+        if cfg.mode in ("bgr", "bgr_no_skew") and monitor["expected_progress_per_step"] is None:
             raise ValueError(
                 "bgr needs expected_progress_per_step: set --policy.expected_progress_per_step or use a value "
                 "head trained by this plugin (it records the demo length)"
@@ -125,13 +137,7 @@ class BGRPolicy(PreTrainedPolicy):
             num_envs,
             avoid_dim=len(cfg.avoid_state_dims),
             recovery=recovery,
-            monitor_kwargs={
-                "expected_progress_per_step": rate,
-                "k": cfg.k,
-                "n_std": cfg.n_std,
-                "progress_ratio": cfg.progress_ratio,
-                "num_bins": cfg.num_bins,
-            },
+            monitor_kwargs=monitor,
             interval_steps=interval,
             max_recoveries=cfg.max_recoveries,
         )
