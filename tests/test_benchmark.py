@@ -18,6 +18,17 @@ def test_summary_is_over_model_seeds_and_counts_failures_as_horizon():
     assert s["recoveries"]["mean"] == pytest.approx(1.5) and s["success"]["seeds"] == [1, 2]
 
 
+def test_franka_presets_cover_every_variant_of_the_paper():
+    # the paper's comparison (Section 5.3): CaddyGrasp train/test, SimObjectLift train/test/adversarial
+    from lerobot_bgr_envs.caddy import TASKS as CADDY
+    from lerobot_bgr_envs.objectlift import TASKS as OBJECTLIFT
+    from lerobot_policy_bgr.benchmark_presets import PRESETS
+
+    for name in ("quick", "full", "paper"):
+        assert PRESETS[name].tasks == {"bgr_caddy": CADDY, "bgr_objectlift": OBJECTLIFT}, name
+    assert CADDY == ("train", "test") and OBJECTLIFT == ("train", "test", "adversarial")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "preset,keys", [("smoke", ["bgr_point/test"]), ("smoke_franka", ["bgr_caddy/test", "bgr_objectlift/adversarial"])]

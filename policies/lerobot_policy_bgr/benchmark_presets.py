@@ -151,12 +151,10 @@ PRESETS = {
     ),
     # CPU-sized comparison on PointGoals
     "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
-    # CPU-sized comparison on the paper's simulated tasks, one model seed; 65 min end to end on 2 cores (README).
-    # SimObjectLift-train was left out for the 90-minute budget when BGR's false triggers made every episode run
-    # long (with all five variants, 32 of SimObjectLift's 192 episodes took 15 min; progress_ratio 1 then)
+    # CPU-sized comparison on the paper's simulated tasks (all five variants), one model seed; the end-to-end time
+    # on 2 cores is in the README
     "quick": replace(
         _FRANKA,
-        tasks={"bgr_caddy": ("train", "test"), "bgr_objectlift": ("test", "adversarial")},
         demos=200,
         base_steps=3000,
         value_steps=800,
