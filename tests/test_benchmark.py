@@ -63,3 +63,43 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys
         # the same run (demos and models reused) evaluated in one process: parallel workers change nothing
         assert main(["benchmark", "--preset", preset, "--output", str(tmp_path), "--workers", "1"]) == 0
         assert json.loads((tmp_path / "results.json").read_text())["episodes"] == results["episodes"]
+
+
+@pytest.mark.parametrize("env_type,steps", [("bgr_caddy", 11), ("bgr_objectlift", 7)])
+def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
+    import argparse
+    from dataclasses import replace
+
+    import lerobot_bgr_envs.collect
+    from lerobot_policy_bgr import benchmark
+    from lerobot_policy_bgr.benchmark_presets import PRESETS
+
+    preset = replace(
+        PRESETS["smoke_franka"],
+        tasks={env_type: ("train",)},
+        base_steps=7,
+        base_steps_by_task={"bgr_caddy": 11},
+        calibration_episodes=0,
+    )
+    monkeypatch.setitem(PRESETS, "per_task_steps", preset)
+    trained = []
+
+    class Evaluating(Exception):
+        pass
+
+    def fake_train(policy_type, data, out, n_steps, seed, extra, batch_size=64):
+        trained.append((policy_type, n_steps))
+        return out
+
+    def fake_run_jobs(jobs, workers):
+        raise Evaluating
+
+    monkeypatch.setattr(lerobot_bgr_envs.collect, "run", lambda args: None)
+    monkeypatch.setattr(benchmark, "_train", fake_train)
+    monkeypatch.setattr(benchmark, "_run_jobs", fake_run_jobs)
+    args = argparse.Namespace(
+        preset="per_task_steps", output=tmp_path, data_root=None, eval_seed=0, calibration_seed=0, workers=1
+    )
+    with pytest.raises(Evaluating):
+        benchmark.run(args)
+    assert trained == [("diffusion", steps), ("bgr_value", preset.value_steps)]

@@ -330,7 +330,13 @@ def run(args: argparse.Namespace) -> dict:
             mdir = out / "models" / env_type / f"seed{seed}"
             models[seed] = (
                 _train(
-                    "diffusion", data, mdir / "base", preset.base_steps, seed, preset.base_args, preset.train_batch_size
+                    "diffusion",
+                    data,
+                    mdir / "base",
+                    preset.num_base_steps(env_type),
+                    seed,
+                    preset.base_args,
+                    preset.train_batch_size,
                 ),
                 _train(
                     "bgr_value",

@@ -46,12 +46,16 @@ class Preset:
     bgr_args: dict = field(default_factory=dict)  # BGRConfig overrides (e.g. k, num_samples)
     train_batch_size: int = 64
     demos_by_task: dict[str, int] = field(default_factory=dict)  # overrides ``demos`` per env type
+    base_steps_by_task: dict[str, int] = field(default_factory=dict)  # overrides ``base_steps`` per env type
     # base rollouts on ``train`` that calibrate the monitor's progress_ratio to the base's pace (0: the paper's
     # ratio 1; see lerobot_bgr.calibration)
     calibration_episodes: int = 32
 
     def num_demos(self, env_type: str) -> int:
         return self.demos_by_task.get(env_type, self.demos)
+
+    def num_base_steps(self, env_type: str) -> int:
+        return self.base_steps_by_task.get(env_type, self.base_steps)
 
     def horizon_of(self, env_type: str) -> int:
         return self.horizon or TASKS[env_type].horizon
@@ -152,11 +156,14 @@ PRESETS = {
     # CPU-sized comparison on PointGoals
     "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
     # CPU-sized comparison on the paper's simulated tasks (all five variants), one model seed; the end-to-end time
-    # on 2 cores is in the README
+    # on 2 cores is in the README. CaddyGrasp's base trains 8000 steps: on the same 200 demos 3000 steps gave 0.56
+    # bare success on train and BGR's retries rarely worked; 8000 gave 0.81 (benchmarks/results/earlier/README.md).
+    # SimObjectLift's base was at 0.94 on test with 3000 steps, and the 90-minute budget has no room for both.
     "quick": replace(
         _FRANKA,
         demos=200,
         base_steps=3000,
+        base_steps_by_task={"bgr_caddy": 8000},
         value_steps=800,
         model_seeds=(0,),
         episodes=16,
