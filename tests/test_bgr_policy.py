@@ -99,6 +99,17 @@ def test_one_env_recovering_does_not_disturb_another(ckpts):
     assert bool(st.fresh[0]) and not bool(st.fresh[1])
 
 
+def test_point_seedless_resets_continue_the_seeded_stream():
+    """Autoresets (reset without a seed) draw the blocked goals from the env's stream, not from fresh entropy."""
+    runs = []
+    for _ in range(2):
+        env = PointGoalsEnv(task="test")
+        env.reset(seed=11)
+        runs.append([(env.reset()[0]["agent_pos"].tolist(), env.blocked.tolist()) for _ in range(6)])
+    assert runs[0] == runs[1]
+    assert len({tuple(b) for _, b in runs[0]}) > 1
+
+
 def test_record_values_traces_base_mode_rollouts_per_episode(ckpts):
     policy, pre, post = make_bgr(*ckpts, mode="base", record_values=True)
     assert not policy.make_controller(1).needs_values  # base mode alone would not run the value head

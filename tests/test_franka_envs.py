@@ -55,6 +55,24 @@ def test_determinism_under_a_seed():
     env.close()
 
 
+def test_seedless_resets_continue_the_seeded_stream():
+    """A vector env's autoreset calls reset() without a seed; the episodes that follow must still be decided by the
+    first seed (objects included), or one autoreset episode changes a batched rollout's later random draws."""
+    runs = []
+    for _ in range(2):
+        env = SimObjectLiftEnv("test")
+        env.reset(seed=11)
+        runs.append(
+            [
+                (info["object_id"], obs["environment_state"][:2].tolist())
+                for obs, info in (env.reset() for _ in range(6))
+            ]
+        )
+        env.close()
+    assert runs[0] == runs[1]
+    assert len({oid for oid, _ in runs[0]}) > 1  # the objects still vary from episode to episode
+
+
 def test_caddy_matched_pair_starts_identically_pixel_for_pixel(caddy_test):
     train = CaddyGraspEnv("train", obs_type="pixels_state", image_size=64)
     for seed in (0, 3):

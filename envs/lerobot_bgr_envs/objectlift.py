@@ -155,7 +155,9 @@ class SimObjectLiftEnv(FrankaGymEnv):
         if object_id is not None:
             self._rs.spec = lookup(object_id)
         else:
-            rng = np.random.default_rng(None if seed is None else seed + 7919)
+            # a seedless reset (a vector env's autoreset) continues the env's own stream, never fresh entropy:
+            # otherwise one autoreset episode would change every later random draw of a batched rollout
+            rng = self.np_random if seed is None else np.random.default_rng(seed + 7919)
             self._rs.spec = self.objects[rng.integers(len(self.objects))]
 
     def object_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

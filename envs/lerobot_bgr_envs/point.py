@@ -78,7 +78,8 @@ class PointGoalsEnv(gym.Env):
         # start state and z come from separate streams, so train/test at one seed start identically
         self.pos = self.np_random.uniform(-0.05, 0.05, 2).astype(np.float32)
         self._at_wall = False
-        z_rng = np.random.default_rng(None if seed is None else seed + 7919)
+        # a seedless reset continues the env's own stream (reproducible autoresets), never fresh entropy
+        z_rng = self.np_random if seed is None else np.random.default_rng(seed + 7919)
         self.blocked = np.zeros(self.num_goals, bool)
         if self.num_blocked:
             self.blocked[z_rng.permutation(self.num_goals)[: self.num_blocked]] = True
