@@ -130,6 +130,37 @@ def test_record_values_traces_base_mode_rollouts_per_episode(ckpts):
         make_bgr(*ckpts, mode="base")[0].value_trace()
 
 
+class _EndsEarly(PointGoalsEnv):
+    """Terminates after ``3 + seed`` steps; counts its steps and resets."""
+
+    made: list = []
+
+    def __init__(self):
+        super().__init__(task="test")
+        self.steps = self.resets = 0
+        _EndsEarly.made.append(self)
+
+    def reset(self, *, seed=None, options=None):
+        self.resets += 1
+        self.end = 3 + seed
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        self.steps += 1
+        obs, reward, _, trunc, info = super().step(action)
+        return obs, reward, self.steps >= self.end, trunc, info
+
+
+def test_finished_episodes_are_neither_stepped_nor_reset(ckpts):
+    """A batch runs until its longest episode ends; the others must not keep simulating (cost) or autoreset into
+    new episodes (whose draws would reach the batch's shared sampling)."""
+    policy, pre, post = make_bgr(*ckpts, mode="bgr_no_skew", expected_progress_per_step=0.01)
+    _EndsEarly.made.clear()
+    outcomes = evaluate(policy, pre, post, _EndsEarly, [0, 4, 1], horizon=50, batch_size=3)
+    assert [o.steps for o in outcomes] == [3, 7, 4]
+    assert [(e.steps, e.resets) for e in _EndsEarly.made] == [(3, 1), (7, 1), (4, 1)]
+
+
 def test_calibrate_cli_writes_the_ratio_it_prints(ckpts, tmp_path, capsys):
     import argparse
 

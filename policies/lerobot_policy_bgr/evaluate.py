@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.vector.utils import concatenate, create_empty_array
 from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
@@ -68,8 +69,12 @@ def evaluate(
     for start in range(0, len(seeds), batch_size):
         chunk = seeds[start : start + batch_size]
         n = len(chunk)
-        envs = gym.vector.SyncVectorEnv([make_env for _ in chunk])  # NEXT_STEP autoreset: ends are masked below
-        obs, _ = envs.reset(seed=chunk)
+        # plain envs, not a gym vector env: only live envs step, so a finished episode costs no simulation and
+        # never autoresets into a new one whose random draws would reach the batch's shared RNG
+        envs = [make_env() for _ in chunk]
+        space = envs[0].observation_space
+        obs_list = [env.reset(seed=int(seed))[0] for env, seed in zip(envs, chunk, strict=True)]
+        obs = concatenate(space, obs_list, create_empty_array(space, n))
         policy.reset()
         done = np.zeros(n, bool)
         success = np.zeros(n, bool)
@@ -98,29 +103,33 @@ def evaluate(
                         delays[i].append(int(steps[i] - failure_since[i]))
                     failure_since[i] = None  # a new attempt starts
                     points[i].append([float(x) for x in obs["agent_pos"][i][:3]])
-            obs, _, term, trunc, info = envs.step(action)
             live = ~done
+            ended, now, failure = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+            for i in np.flatnonzero(live):  # finished envs keep their last observation (the policy is batched)
+                obs_list[i], _, term, trunc, info = envs[i].step(action[i])
+                ended[i], now[i], failure[i] = term or trunc, info["is_success"], info.get("failure", False)
+            obs = concatenate(space, obs_list, create_empty_array(space, n))
             steps[live] += 1
             was_recovery = recovering | (ctrl.recovering.numpy() if ctrl is not None else False)
-            if "failure" in info:  # a failure of the policy's attempt, not of the recovery motion
-                for i in np.flatnonzero(np.asarray(info["failure"], bool) & live & ~was_recovery):
-                    if failure_since[i] is None:
-                        failure_since[i] = int(steps[i])
+            # a failure of the policy's attempt, not of the recovery motion
+            for i in np.flatnonzero(failure & live & ~was_recovery):
+                if failure_since[i] is None:
+                    failure_since[i] = int(steps[i])
             policy_steps[live & ~was_recovery] += 1
-            now = np.asarray(info["is_success"], bool) & live
             for i in np.flatnonzero(now):
                 success_points[i] = [float(x) for x in obs["agent_pos"][i][:3]]
             success |= now
-            done |= now | ((term | trunc) & live) | (policy_steps >= horizon)
+            done |= now | ended | (policy_steps >= horizon)
             if done.all():
                 break
-        envs.close()
+        for env in envs:
+            env.close()
         if value_traces is not None:
-            trace = policy.value_trace()  # [steps, n, B]; finished envs kept stepping (masked): cut at each end
+            trace = policy.value_trace()  # [steps, n, B]; the policy kept acting for finished envs: cut at each end
             value_traces.extend(trace[: steps[i], i].clone() for i in range(n))
         ctrl = getattr(policy, "controller", None)
         for i, seed in enumerate(chunk):
-            # the vector env keeps stepping finished envs (masked): count only what happened before the end
+            # the policy keeps acting for finished envs (ignored): count only what happened before the end
             trigs = [t for t in ctrl.trigger_steps[i] if t < steps[i]] if ctrl is not None else []
             out.append(
                 EpisodeOutcome(
