@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -9,6 +10,21 @@ import numpy as np
 from lerobot.datasets import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 from tqdm import tqdm
+
+
+@functools.cache
+def video_backend() -> str:
+    """LeRobot's video decoder, chosen once and quietly.
+
+    Where torchcodec is installed but cannot load (no FFmpeg shared libraries, as on this project's CPU machine),
+    LeRobot logs a ~100-line traceback every time it opens a dataset without a backend: once per recorded demo.
+    """
+    try:
+        import torchcodec  # noqa: F401
+
+        return "torchcodec"
+    except (ImportError, OSError, RuntimeError):
+        return "pyav"
 
 
 def dataset_features(observation_space, action_dim: int, use_videos: bool = True) -> dict:
@@ -64,7 +80,9 @@ def record_demos(
     """
     env = make_env()
     features = dataset_features(env.observation_space, env.action_space.shape[0], use_videos)
-    ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=root, use_videos=use_videos)
+    ds = LeRobotDataset.create(
+        repo_id, fps=fps, features=features, root=root, use_videos=use_videos, video_backend=video_backend()
+    )
     kept, rejected = [], []
     task = task or getattr(env, "task_description", "task")
     for seed in tqdm(list(seeds), desc="demos", disable=not progress):
