@@ -3,8 +3,17 @@
 import json
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lerobot_policy_bgr.benchmark import METHODS
+from lerobot_policy_bgr.benchmark_report import (
+    attempt_gaps,
+    matched_pairs,
+    mean_attempt_gap,
+    sign_test,
+    wilson,
+)
 from lerobot_policy_bgr.evaluate import EpisodeOutcome, summarize
 
 
@@ -29,6 +38,46 @@ def test_franka_presets_cover_every_variant_of_the_paper():
     assert CADDY == ("train", "test") and OBJECTLIFT == ("train", "test", "adversarial")
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 12), st.integers(0, 12))
+def test_sign_test_matches_enumerating_every_sequence_of_discordant_pairs(wins, losses):
+    n = wins + losses
+    if n == 0:
+        assert sign_test(0, 0) == 1.0
+        return
+    # brute force: the share of all 2^n win/loss sequences at least as far from n/2 as the one observed
+    far = abs(wins - n / 2)
+    extreme = sum(abs(bin(code).count("1") - n / 2) >= far - 1e-12 for code in range(2**n))
+    assert sign_test(wins, losses) == pytest.approx(extreme / 2**n)
+    assert sign_test(wins, losses) == sign_test(losses, wins)
+
+
+def test_wilson_interval_against_known_values():
+    # Wilson score intervals (z = 1.96): 0/10 -> [0, 0.2775], 5/10 -> [0.2366, 0.7634], 16/16 -> [0.8064, 1]
+    assert wilson(0, 10) == (pytest.approx(0.0, abs=1e-12), pytest.approx(0.2775, abs=1e-4))
+    assert wilson(5, 10) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+    assert wilson(16, 16) == (pytest.approx(0.8064, abs=1e-4), pytest.approx(1.0))
+
+
+def test_matched_pairs_and_attempt_gaps():
+    def ep(seed, success, points=(), end=None):
+        return {"seed": seed, "success": success, "attempt_points": [list(p) for p in points], "success_point": end}
+
+    a = [[ep(1, True), ep(2, True), ep(3, False)], [ep(1, False)]]
+    b = [[ep(1, True), ep(2, False), ep(3, True)], [ep(1, True)]]
+    pr = matched_pairs(a, b)
+    assert pr["only_a"] == [[0, 2]] and pr["only_b"] == [[0, 3], [1, 1]] and pr["both"] == 1 and pr["neither"] == 0
+    assert pr["sign_test_p"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="same models and start states"):
+        matched_pairs(a, [b[0]])
+    # gaps are horizontal (x, y) and run through the attempts to the success point
+    e = ep(1, True, [(0, 0, 0.9), (0.3, 0.4, 0.8)], end=(0.3, 0.5, 0.85))
+    assert attempt_gaps(e) == pytest.approx([0.5, 0.1])
+    assert attempt_gaps(ep(1, False, [(0, 0, 1)])) == []
+    assert mean_attempt_gap([[e], [ep(2, False, [(0, 0, 0), (0, 0.2, 0)])]]) == (pytest.approx(0.8 / 3), 3)
+    assert mean_attempt_gap([[ep(1, True)]]) == (None, 0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "preset,keys", [("smoke", ["bgr_point/test"]), ("smoke_franka", ["bgr_caddy/test", "bgr_objectlift/adversarial"])]
@@ -48,6 +97,7 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys
         assert all(0 <= results["success"][key][m]["mean"] <= 1 for m in METHODS)
         table = (tmp_path / "results.md").read_text()
         assert f"{key} success" in table and "bgr_no_skew" in table
+        assert f"{key}, matched start states against `base`" in table
         assert (tmp_path / f"trace_{key.replace('/', '_')}.png").stat().st_size > 5_000
     for env_type in {k.split("/")[0] for k in keys}:
         (cal,) = results["calibration"][env_type].values()  # one model seed

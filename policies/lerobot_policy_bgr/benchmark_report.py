@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -24,6 +25,55 @@ def _n_used(cal: dict) -> int:
     if "n_used" in cal:
         return cal["n_used"]
     return sum(0 < m < math.inf for m in cal.get("per_rollout_min_ratio", []))
+
+
+def attempt_gaps(episode: dict) -> list[float]:
+    """Horizontal distances (m) between an episode's consecutive attempt end points: each trigger's end-effector
+    position, then the success point if any (the paper's Fig. exp2, right: farther apart = more diverse)."""
+    pts = list(episode["attempt_points"]) + ([episode["success_point"]] if episode.get("success_point") else [])
+    return [float(np.hypot(a[0] - b[0], a[1] - b[1])) for a, b in itertools.pairwise(pts)]
+
+
+def mean_attempt_gap(per_model: list[list[dict]]) -> tuple[float | None, int]:
+    """Mean of :func:`attempt_gaps` over all episodes of all model seeds, and how many gaps it averages."""
+    gaps = [g for model in per_model for ep in model for g in attempt_gaps(ep)]
+    return (float(np.mean(gaps)) if gaps else None), len(gaps)
+
+
+def sign_test(wins: int, losses: int) -> float:
+    """Two-sided exact binomial p-value of ``wins`` vs ``losses`` discordant pairs under p = 1/2."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p, d = k / n, 1 + z * z / n
+    mid, half = (p + z * z / (2 * n)) / d, z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return mid - half, mid + half
+
+
+def matched_pairs(a: list[list[dict]], b: list[list[dict]]) -> dict:
+    """Matched-pair comparison of two methods' episodes (``[model seed][episode]``, as in results.json) over
+    the same models and start states: which pairs only one of them solved, and the sign test on those."""
+    sa = {(m, e["seed"]): e["success"] for m, eps in enumerate(a) for e in eps}
+    sb = {(m, e["seed"]): e["success"] for m, eps in enumerate(b) for e in eps}
+    if sa.keys() != sb.keys():
+        raise ValueError("the two methods were not run on the same models and start states")
+    only_a = sorted(list(k) for k in sa if sa[k] and not sb[k])  # [model index, start state]
+    only_b = sorted(list(k) for k in sa if sb[k] and not sa[k])
+    return {
+        "only_a": only_a,
+        "only_b": only_b,
+        "both": sum(sa[k] and sb[k] for k in sa),
+        "neither": sum(not sa[k] and not sb[k] for k in sa),
+        "sign_test_p": sign_test(len(only_a), len(only_b)),
+    }
 
 
 def markdown_table(results: dict) -> str:
@@ -49,6 +99,24 @@ def markdown_table(results: dict) -> str:
         "failure (env info `failure`) to its trigger; unflagged triggers came in attempts where the env flagged no "
         "failure (an upper bound on false triggers: the policy can also stall in ways the env does not flag)."
     )
+    for key, per_method in results.get("episodes", {}).items():
+        if "base" in per_method:
+            cells = []
+            for m in METHODS[1:]:
+                if m in per_method:
+                    pr = matched_pairs(per_method[m], per_method["base"])
+                    cells.append(f"`{m}` {len(pr['only_a'])} / {len(pr['only_b'])}")
+            lines.append("")
+            lines.append(f"{key}, matched start states against `base` (solved only by the method / only by base): "
+                         + ", ".join(cells))  # fmt: skip
+        cells = []
+        for m in ("bgr_no_skew", "bgr"):
+            gap, n = mean_attempt_gap(per_method.get(m, []))
+            if gap is not None:
+                cells.append(f"`{m}` {gap * 100:.1f} cm ({n} gaps)")
+        if cells:
+            lines.append("")
+            lines.append(f"{key}: mean horizontal distance between consecutive attempts: " + ", ".join(cells))
     for env_type, per_model in results.get("calibration", {}).items():
         parts = [
             f"model {seed}: {c['progress_ratio']:.3f}, set by {_n_used(c)} of {c['n_rollouts']} successful base "
@@ -158,7 +226,9 @@ def plot_grasp_points(episodes: dict, key: str, path: Path, max_episodes: int = 
                 ax.plot(*np.array(pts_line).T, color="0.6", lw=0.7, zorder=1)
             for i, p in enumerate(pts):
                 ax.plot(p[0], p[1], "o", ms=5, color=cmap(min(i, 4) / 4), zorder=2)
-        ax.set_title(f"{method}: attempts (o: 1st dark → later light), ★ success", fontsize=9)
+        gap, n = mean_attempt_gap(episodes.get(method, []))
+        gap_text = f"\nmean gap between consecutive attempts {gap * 100:.1f} cm ({n})" if gap is not None else ""
+        ax.set_title(f"{method}: attempts (o: 1st dark → later light), ★ success{gap_text}", fontsize=9)
         ax.set_aspect("equal")
         ax.set_xlabel("caddy x (m)")
     axes[0].set_ylabel("caddy y (m)")
