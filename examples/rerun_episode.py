@@ -21,7 +21,7 @@ import rerun as rr
 import torch
 from lerobot.envs.utils import preprocess_observation
 
-from lerobot_policy_bgr.benchmark import PRESETS, _make_bgr, _make_env
+from lerobot_policy_bgr.benchmark import PRESETS, _make_bgr, _make_env, trained_checkpoints
 
 
 def episode(policy, pre, post, env, seed: int, horizon: int, frame_every: int) -> tuple[bool, int]:
@@ -59,8 +59,7 @@ def main() -> None:
     results = json.loads((args.bench / "results.json").read_text())
     preset = PRESETS[results["preset"]]
     seed0 = preset.model_seeds[0]
-    mdir = args.bench / "models" / args.env / f"seed{seed0}"
-    base, value = (mdir / part / "checkpoints" / "last" / "pretrained_model" for part in ("base", "value"))
+    base, value = trained_checkpoints(args.bench, args.env, seed0)
     for part in (base, value):
         if not (part / "config.json").is_file():
             raise FileNotFoundError(f"no trained checkpoint at {part}; run the benchmark with --output {args.bench}")

@@ -50,10 +50,26 @@ def _log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
+def _checkpoint(train_dir: Path) -> Path:
+    """Where lerobot-train leaves the final ``pretrained_model`` of a run in ``train_dir``."""
+    return train_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+def model_dir(out: Path, env_type: str, seed: int) -> Path:
+    """A benchmark run's training directory for one task and model seed (``base/`` and ``value/`` inside)."""
+    return out / "models" / env_type / f"seed{seed}"
+
+
+def trained_checkpoints(out: Path, env_type: str, seed: int) -> tuple[Path, Path]:
+    """The (base, value) checkpoints a finished benchmark run in ``out`` trained for one task and model seed."""
+    mdir = model_dir(out, env_type, seed)
+    return _checkpoint(mdir / "base"), _checkpoint(mdir / "value")
+
+
 def _train(
     policy_type: str, data: Path, out: Path, steps: int, seed: int, extra: tuple[str, ...], batch_size: int = 64
 ) -> Path:
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    ckpt = _checkpoint(out)
     if ckpt.is_dir():
         _log(f"reusing {ckpt}")
         return ckpt
@@ -327,7 +343,7 @@ def run(args: argparse.Namespace) -> dict:
         )
         models = {}
         for seed in preset.model_seeds:
-            mdir = out / "models" / env_type / f"seed{seed}"
+            mdir = model_dir(out, env_type, seed)
             models[seed] = (
                 _train(
                     "diffusion",
