@@ -8,7 +8,11 @@ from hypothesis import strategies as st
 
 from lerobot_policy_bgr.benchmark import METHODS
 from lerobot_policy_bgr.benchmark_report import (
+    affordance_outcomes,
     attempt_gaps,
+    attempt_lengths,
+    attempt_outcomes,
+    cut_successes,
     matched_pairs,
     mean_attempt_gap,
     sign_test,
@@ -76,6 +80,59 @@ def test_matched_pairs_and_attempt_gaps():
     assert attempt_gaps(ep(1, False, [(0, 0, 1)])) == []
     assert mean_attempt_gap([[e], [ep(2, False, [(0, 0, 0), (0, 0.2, 0)])]]) == (pytest.approx(0.8 / 3), 3)
     assert mean_attempt_gap([[ep(1, True)]]) == (None, 0)
+
+
+def test_attempt_outcomes_split_first_attempts_from_retries():
+    def ep(success, recoveries):
+        return {"success": success, "recoveries": recoveries}
+
+    per_model = [[ep(True, 0), ep(True, 2), ep(False, 3)], [ep(False, 0), ep(True, 1)]]
+    # first attempts: 1 of 5 episodes solved without a recovery; retries: 2 successes over 2 + 3 + 1 recoveries
+    assert attempt_outcomes(per_model) == {"first": [1, 5], "retries": [2, 6]}
+    assert attempt_outcomes([[]]) == {"first": [0, 0], "retries": [0, 0]}
+
+
+def test_attempt_lengths_and_cut_successes():
+    # triggers at 30, 100, 150 with 20 recovery steps each (60 of 210 steps): attempts of 30, 50, 30 policy steps
+    e = {"success": False, "steps": 210, "policy_steps": 150, "recoveries": 3, "trigger_steps": [30, 100, 150]}
+    assert attempt_lengths(e) == [30.0, 50.0, 30.0]
+    assert attempt_lengths(dict(e, trigger_steps=[], recoveries=0)) == []
+
+    def ep(seed, success, steps, triggers=()):
+        return {"seed": seed, "success": success, "steps": steps, "trigger_steps": list(triggers)}
+
+    base = [[ep(1, True, 90), ep(2, True, 300), ep(3, False, 400)], [ep(1, True, 120)]]
+    method = [[ep(1, True, 90), ep(2, True, 250, [80]), ep(3, True, 380, [50])], [ep(1, False, 500, [130])]]
+    # seed 2 was solved by the base at 300 and triggered at 80; seed 3 the base failed; model 1 triggered too late
+    assert cut_successes(method, base) == [(80, 300)]
+
+
+def test_affordance_outcomes_assign_attempts_in_the_caddys_frame():
+    import math
+
+    from lerobot_bgr_envs.caddy import AFFORDANCES
+
+    yaw, pos = math.radians(90), (0.1, -0.05)
+    c, s_ = math.cos(yaw), math.sin(yaw)
+
+    def world(name, dx=0.0, dy=0.0, z=0.95):  # caddy frame -> world, 1-2 cm off the affordance
+        (x, y, _) = next(a.point for a in AFFORDANCES if a.name == name)
+        x, y = x + dx, y + dy
+        return [pos[0] + c * x - s_ * y, pos[1] + s_ * x + c * y, z]
+
+    state = [*pos, 0.8, c, s_]
+    failed = {"start_env_state": state, "attempt_points": [world("center_handle", 0.01), world("left_rim")],
+              "success_point": None}  # fmt: skip
+    solved = {"start_env_state": state, "attempt_points": [world("center_handle", dy=-0.02)],
+              "success_point": world("right_end_handle", 0.01, 0.01)}  # fmt: skip
+    out = affordance_outcomes([[failed], [solved]])
+    assert out["center_handle"] == [0, 2] and out["left_rim"] == [0, 1] and out["right_end_handle"] == [1, 1]
+    assert out["left_end_handle"] == out["right_rim"] == [0, 0]
+    # the frame matters: read in the world frame (no yaw), the right end handle's point is nearest another one
+    unrotated = dict(solved, start_env_state=[*pos, 0.8, 1.0, 0.0], attempt_points=[])
+    assert affordance_outcomes([[unrotated]])["right_end_handle"] == [0, 0]
+    with pytest.raises(ValueError, match="start_env_state"):
+        affordance_outcomes([[dict(failed, start_env_state=[0.1, 0.2])]])
 
 
 @pytest.mark.slow

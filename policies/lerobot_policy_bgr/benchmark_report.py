@@ -27,10 +27,15 @@ def _n_used(cal: dict) -> int:
     return sum(0 < m < math.inf for m in cal.get("per_rollout_min_ratio", []))
 
 
+def _end_points(episode: dict) -> list:
+    """Where an episode's attempts ended: each trigger's end-effector position, then the success point if any."""
+    return list(episode["attempt_points"]) + ([episode["success_point"]] if episode.get("success_point") else [])
+
+
 def attempt_gaps(episode: dict) -> list[float]:
     """Horizontal distances (m) between an episode's consecutive attempt end points: each trigger's end-effector
     position, then the success point if any (the paper's Fig. exp2, right: farther apart = more diverse)."""
-    pts = list(episode["attempt_points"]) + ([episode["success_point"]] if episode.get("success_point") else [])
+    pts = _end_points(episode)
     return [float(np.hypot(a[0] - b[0], a[1] - b[1])) for a, b in itertools.pairwise(pts)]
 
 
@@ -38,6 +43,39 @@ def mean_attempt_gap(per_model: list[list[dict]]) -> tuple[float | None, int]:
     """Mean of :func:`attempt_gaps` over all episodes of all model seeds, and how many gaps it averages."""
     gaps = [g for model in per_model for ep in model for g in attempt_gaps(ep)]
     return (float(np.mean(gaps)) if gaps else None), len(gaps)
+
+
+def caddy_frame_points(episode: dict) -> list[np.ndarray]:
+    """An episode's attempt end points (:func:`attempt_gaps`) as (x, y) in the caddy's frame (yaw only), from the
+    ``start_env_state`` CaddyGrasp records: caddy x, y, z, cos(yaw), sin(yaw)."""
+    st = episode.get("start_env_state")
+    if not st or len(st) < 5:
+        raise ValueError("the episode has no CaddyGrasp start_env_state [x, y, z, cos yaw, sin yaw]")
+    pos, c, s_ = np.array(st[:2]), st[3], st[4]
+    rot = np.array([[c, s_], [-s_, c]])  # world -> caddy frame
+    pts = _end_points(episode)
+    return [rot @ (np.array(p[:2]) - pos) for p in pts]
+
+
+def affordance_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
+    """``{affordance: [successful attempts, attempts]}`` over CaddyGrasp episodes, each attempt assigned to the
+    affordance horizontally nearest its end point (a trigger's end-effector position, or the success point).
+
+    Says where retries went and how often going there worked: skew can only add successes if the affordances it
+    steers toward are ones the base can grasp. An episode's last attempt, cut by the horizon, has no end point.
+    """
+    from lerobot_bgr_envs.caddy import AFFORDANCES
+
+    anchors = np.array([a.point[:2] for a in AFFORDANCES])
+    out = {a.name: [0, 0] for a in AFFORDANCES}
+    for model in per_model:
+        for ep in model:
+            pts = caddy_frame_points(ep)
+            for i, p in enumerate(pts):
+                name = AFFORDANCES[int(np.linalg.norm(anchors - p, axis=1).argmin())].name
+                out[name][1] += 1
+                out[name][0] += int(bool(ep.get("success_point")) and i == len(pts) - 1)
+    return out
 
 
 def sign_test(wins: int, losses: int) -> float:
@@ -76,6 +114,44 @@ def matched_pairs(a: list[list[dict]], b: list[list[dict]]) -> dict:
     }
 
 
+def attempt_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
+    """``{"first": [k, n], "retries": [k, n]}``: first attempts (before any recovery) that succeeded, of all
+    episodes, and retries (an attempt after a recovery) that succeeded, of all recoveries.
+
+    A recovery method's first attempt is the base's own until its first trigger, so ``first`` below the base's
+    success says how many would-be successes the trigger cut; ``retries`` says how well the retries then did.
+    """
+    eps = [e for model in per_model for e in model]
+    return {
+        "first": [sum(e["success"] and e["recoveries"] == 0 for e in eps), len(eps)],
+        "retries": [sum(e["success"] and e["recoveries"] > 0 for e in eps), sum(e["recoveries"] for e in eps)],
+    }
+
+
+def attempt_lengths(episode: dict) -> list[float]:
+    """Policy steps of each attempt that a trigger ended (the first from the start, the others from the end of the
+    preceding recovery); the recovery length is the episode's recovery steps spread evenly over its recoveries."""
+    t = episode["trigger_steps"]
+    if not t:
+        return []
+    recovery = (episode["steps"] - episode["policy_steps"]) / episode["recoveries"]
+    return [float(t[0])] + [float(b - a - recovery) for a, b in itertools.pairwise(t)]
+
+
+def cut_successes(method: list[list[dict]], base: list[list[dict]]) -> list[tuple[int, int]]:
+    """``(first trigger, base's success step)`` for every matched start state that the base solved and where the
+    method triggered before the base's success step: successes the method may have cut (its first attempt is the
+    base's own only until the batch's first trigger moves the random draws)."""
+    done = {(m, e["seed"]): e for m, eps in enumerate(base) for e in eps}
+    out = []
+    for m, eps in enumerate(method):
+        for e in eps:
+            b = done[(m, e["seed"])]
+            if b["success"] and e["trigger_steps"] and e["trigger_steps"][0] < b["steps"]:
+                out.append((e["trigger_steps"][0], b["steps"]))
+    return out
+
+
 def markdown_table(results: dict) -> str:
     lines = ["| task | " + " | ".join(METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
     rows = (
@@ -110,6 +186,13 @@ def markdown_table(results: dict) -> str:
             lines.append(f"{key}, matched start states against `base` (solved only by the method / only by base): "
                          + ", ".join(cells))  # fmt: skip
         cells = []
+        for m in METHODS:
+            if per_method.get(m):
+                (k1, n1), (k2, n2) = attempt_outcomes(per_method[m]).values()
+                cells.append(f"`{m}` {k1}/{n1} first, {k2}/{n2} retries")
+        lines.append("")
+        lines.append(f"{key}, attempts that succeeded: " + ", ".join(cells))
+        cells = []
         for m in ("bgr_no_skew", "bgr"):
             gap, n = mean_attempt_gap(per_method.get(m, []))
             if gap is not None:
@@ -117,6 +200,12 @@ def markdown_table(results: dict) -> str:
         if cells:
             lines.append("")
             lines.append(f"{key}: mean horizontal distance between consecutive attempts: " + ", ".join(cells))
+        if key.startswith("bgr_caddy/"):
+            for m in METHODS[1:]:
+                if per_method.get(m):
+                    cells = [f"{a} {k}/{n}" for a, (k, n) in affordance_outcomes(per_method[m]).items()]
+                    lines.append("")
+                    lines.append(f"{key}, `{m}` attempts by nearest affordance (successful / all): " + ", ".join(cells))
     for env_type, per_model in results.get("calibration", {}).items():
         parts = [
             f"model {seed}: {c['progress_ratio']:.3f}, set by {_n_used(c)} of {c['n_rollouts']} successful base "
@@ -210,18 +299,12 @@ def plot_grasp_points(episodes: dict, key: str, path: Path, max_episodes: int = 
             ax.annotate(a.name + (" (blocked)" if blocked else ""), a.point[:2], fontsize=6, xytext=(4, 4),
                         textcoords="offset points")  # fmt: skip
         for ep in (episodes[method][0] if episodes.get(method) else [])[:max_episodes]:
-            st = ep.get("start_env_state")
-            if not st:
+            if not ep.get("start_env_state"):
                 continue
-            pos, c, s_ = np.array(st[:2]), st[3], st[4]
-            rot = np.array([[c, s_], [-s_, c]])  # world -> caddy frame (yaw only)
-            pts = [rot @ (np.array(p[:2]) - pos) for p in ep["attempt_points"]]
+            pts_line = caddy_frame_points(ep)
+            pts = pts_line[:-1] if ep.get("success_point") else pts_line
             if ep.get("success_point"):
-                end = rot @ (np.array(ep["success_point"][:2]) - pos)
-                ax.plot(end[0], end[1], "*", ms=11, color="gold", mec="k", mew=0.5)
-                pts_line = pts + [end]
-            else:
-                pts_line = pts
+                ax.plot(*pts_line[-1], "*", ms=11, color="gold", mec="k", mew=0.5)
             if len(pts_line) > 1:
                 ax.plot(*np.array(pts_line).T, color="0.6", lw=0.7, zorder=1)
             for i, p in enumerate(pts):
