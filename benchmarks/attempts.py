@@ -46,8 +46,9 @@ def main() -> None:
         steps = sorted(e["steps"] for model in base for e in model if e["success"])
         print(f"  base success steps: {steps}")
     for m in methods:
-        (k1, n1), (k2, n2) = attempt_outcomes(episodes[m]).values()
-        line = f"  {m:>11}: first attempts solved {k1}/{n1}, retries solved {k2}/{n2}"
+        o = attempt_outcomes(episodes[m])
+        line = f"  {m:>11}: first attempts solved {o['first'][0]}/{o['first'][1]}, retries solved "
+        line += f"{o['retries'][0]}/{o['retries'][1]}"
         lengths = [x for model in episodes[m] for e in model for x in attempt_lengths(e)]
         if lengths:
             p50, p90, top = np.percentile(lengths, [50, 90, 100])

@@ -22,17 +22,16 @@ import torch
 from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
-from lerobot_bgr_envs.caddy import AFFORDANCES, DEFAULT_BLOCKED
+from lerobot_bgr_envs.caddy import DEFAULT_BLOCKED
 from lerobot_policy_bgr.benchmark import PRESETS, _make_bgr, _make_env, trained_checkpoints
+from lerobot_policy_bgr.benchmark_report import nearest_affordance, to_caddy_frame
 
 
 def first_grasp_affordance(policy, pre, post, env, start_state: int, max_steps: int) -> str | None:
     """The affordance nearest the end effector when the base first closes its gripper; None if it never does."""
     obs, _ = env.reset(seed=start_state)
     policy.reset()
-    st = obs["environment_state"]
-    pos, rot = np.asarray(st[:2]), np.array([[st[3], st[4]], [-st[4], st[3]]])  # world -> caddy frame (yaw)
-    anchors = np.array([a.point[:2] for a in AFFORDANCES])
+    caddy = obs["environment_state"]
     for _ in range(max_steps):
         batch = preprocess_observation({k: np.asarray(v)[None] for k, v in obs.items()})
         batch["task"] = [""]
@@ -40,8 +39,7 @@ def first_grasp_affordance(policy, pre, post, env, start_state: int, max_steps: 
             action = post(policy.select_action(pre(batch))).numpy()[0]
         obs, _, terminated, _, info = env.step(action)
         if action[6] > 0 or info["is_success"]:
-            p = rot @ (obs["agent_pos"][:2] - pos)
-            return AFFORDANCES[int(np.linalg.norm(anchors - p, axis=1).argmin())].name
+            return nearest_affordance(to_caddy_frame(caddy, obs["agent_pos"]))
         if terminated:
             break
     return None

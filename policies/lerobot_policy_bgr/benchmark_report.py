@@ -51,10 +51,21 @@ def caddy_frame_points(episode: dict) -> list[np.ndarray]:
     st = episode.get("start_env_state")
     if not st or len(st) < 5:
         raise ValueError("the episode has no CaddyGrasp start_env_state [x, y, z, cos yaw, sin yaw]")
-    pos, c, s_ = np.array(st[:2]), st[3], st[4]
-    rot = np.array([[c, s_], [-s_, c]])  # world -> caddy frame
-    pts = _end_points(episode)
-    return [rot @ (np.array(p[:2]) - pos) for p in pts]
+    return [to_caddy_frame(st, p) for p in _end_points(episode)]
+
+
+def to_caddy_frame(caddy_state, point) -> np.ndarray:
+    """World (x, y) of ``point`` in the frame of a caddy whose env state is [x, y, z, cos yaw, sin yaw]."""
+    c, s_ = caddy_state[3], caddy_state[4]
+    return np.array([[c, s_], [-s_, c]]) @ (np.asarray(point[:2]) - np.asarray(caddy_state[:2]))
+
+
+def nearest_affordance(xy) -> str:
+    """The CaddyGrasp affordance horizontally nearest a point in the caddy's frame."""
+    from lerobot_bgr_envs.caddy import AFFORDANCES
+
+    anchors = np.array([a.point[:2] for a in AFFORDANCES])
+    return AFFORDANCES[int(np.linalg.norm(anchors - np.asarray(xy), axis=1).argmin())].name
 
 
 def affordance_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
@@ -64,15 +75,14 @@ def affordance_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
     Says where retries went and how often going there worked: skew can only add successes if the affordances it
     steers toward are ones the base can grasp. An episode's last attempt, cut by the horizon, has no end point.
     """
-    from lerobot_bgr_envs.caddy import AFFORDANCES
+    from lerobot_bgr_envs.caddy import AFFORDANCE_NAMES
 
-    anchors = np.array([a.point[:2] for a in AFFORDANCES])
-    out = {a.name: [0, 0] for a in AFFORDANCES}
+    out = {name: [0, 0] for name in AFFORDANCE_NAMES}
     for model in per_model:
         for ep in model:
             pts = caddy_frame_points(ep)
             for i, p in enumerate(pts):
-                name = AFFORDANCES[int(np.linalg.norm(anchors - p, axis=1).argmin())].name
+                name = nearest_affordance(p)
                 out[name][1] += 1
                 out[name][0] += int(bool(ep.get("success_point")) and i == len(pts) - 1)
     return out
@@ -118,8 +128,9 @@ def attempt_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
     """``{"first": [k, n], "retries": [k, n]}``: first attempts (before any recovery) that succeeded, of all
     episodes, and retries (an attempt after a recovery) that succeeded, of all recoveries.
 
-    A recovery method's first attempt is the base's own until its first trigger, so ``first`` below the base's
-    success says how many would-be successes the trigger cut; ``retries`` says how well the retries then did.
+    ``first`` well below the base's success points at triggers that stopped attempts which might have succeeded
+    (only roughly: once any env of a batch triggers, the others' random draws differ from the base's run);
+    ``retries`` says how well the retries then did.
     """
     eps = [e for model in per_model for e in model]
     return {
@@ -188,7 +199,7 @@ def markdown_table(results: dict) -> str:
         cells = []
         for m in METHODS:
             if per_method.get(m):
-                (k1, n1), (k2, n2) = attempt_outcomes(per_method[m]).values()
+                (k1, n1), (k2, n2) = (attempt_outcomes(per_method[m])[part] for part in ("first", "retries"))
                 cells.append(f"`{m}` {k1}/{n1} first, {k2}/{n2} retries")
         lines.append("")
         lines.append(f"{key}, attempts that succeeded: " + ", ".join(cells))
