@@ -30,13 +30,11 @@ lerobot-bgr value-report --value-path "$VALUE" --repo-id local/point_demos --roo
   --episodes 76 77 78 79 --k 8 --out "$OUT/value_report"
 
 # 4. bgr vs the bare base policy on the test variant (2 of 4 goals behind an invisible wall)
-GEOMETRY=(--policy.k=8 --policy.skew_action_dims='[0,1]' --policy.avoid_state_dims='[0,1]'
-  --policy.eef_pos_state_dims='[0,1]' --policy.action_position_dims='[0,2]' --policy.action_rotation_dims=null
-  --policy.gripper_index=null --policy.lift_axis=null --policy.home_position='[0.0,0.0]'
-  --policy.recovery_lift_steps=1 --policy.recovery_home_steps=15 --policy.recovery_settle_steps=0)
+#    The action space (2-D absolute targets) and the recovery's home (the demos' mean start, recorded by the
+#    value head) need no flags; the monitor looks back k=8 steps on this short task.
 for MODE in base bgr; do
   lerobot-eval --policy.type=bgr --policy.base_policy_path="$BASE" --policy.value_policy_path="$VALUE" \
-    --policy.mode=$MODE "${GEOMETRY[@]}" --policy.device=cpu --env.type=bgr_point --env.task=test \
+    --policy.mode=$MODE --policy.action_space.type=absolute_ee --policy.k=8 --policy.device=cpu --env.type=bgr_point --env.task=test \
     --eval.n_episodes=20 --eval.batch_size=10 --eval.use_async_envs=false --output_dir="$OUT/eval_$MODE"
   python -c "import json,sys; print('$MODE', json.load(open('$OUT/eval_$MODE/eval_info.json'))['overall']['pc_success'], '% success')"
 done

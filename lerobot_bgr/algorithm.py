@@ -7,7 +7,7 @@
         execute a*, observe s_t
         y <- V(s_t) + sum_m gamma^m r_{t-k+m}           # :meth:`BGRController.observe` via the trigger rule
         if V(s_{t-k}) > y:                             #   (:class:`~lerobot_bgr.monitor.ProgressMonitor`)
-            recover to a neutral state                 # :class:`~lerobot_bgr.recovery.RetractRecovery`
+            recover to a neutral state                 # :mod:`lerobot_bgr.closed_loop` (or the open-loop retract)
             S_avoid <- S_avoid U {s_{t-1}}             # :class:`~lerobot_bgr.skew.AvoidanceMemory`
 
 This module owns the decisions and the per-env state; it does not run models. The LeRobot ``bgr`` policy
@@ -28,6 +28,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from lerobot_bgr.closed_loop import ClosedLoopRecovery
 from lerobot_bgr.monitor import ProgressMonitor, _env_index
 from lerobot_bgr.recovery import IntervalRecovery, RetractRecovery
 from lerobot_bgr.skew import AvoidanceMemory, skew_select_batched
@@ -45,7 +46,7 @@ class BGRController:
         num_envs: int,
         *,
         trigger: ProgressMonitor | IntervalRecovery | None,
-        recovery: RetractRecovery | None,
+        recovery: ClosedLoopRecovery | RetractRecovery | None,
         avoid_dim: int,
         skew: bool,
         max_recoveries: int | None = 20,
@@ -76,7 +77,7 @@ class BGRController:
         num_envs: int,
         *,
         avoid_dim: int,
-        recovery: RetractRecovery | None,
+        recovery: ClosedLoopRecovery | RetractRecovery | None,
         monitor_kwargs: dict | None = None,
         interval_steps: int | None = None,
         max_recoveries: int | None = 20,
@@ -126,18 +127,14 @@ class BGRController:
         for i in ids.tolist():
             self.trigger_steps[i] = []
 
-    def observe(
-        self,
-        value_probs: Tensor | None,
-        avoid_points: Tensor,
-        eef_pos: Tensor,
-        eef_rot: Tensor | None = None,
-        gripper_closed: Tensor | None = None,
-    ) -> Tensor:
+    def observe(self, value_probs: Tensor | None, avoid_points: Tensor, *recovery_inputs: Tensor | None) -> Tensor:
         """Lines 6-10 for one control step of every env; returns ``[num_envs]`` bool, triggered now.
 
         Envs that are recovering or out of recovery budget are not judged. On a trigger the env's
-        avoidance point is stored (full BGR only) and its recovery is planned from the current pose.
+        avoidance point is stored (full BGR only) and its recovery is started with the triggered envs' rows
+        of ``recovery_inputs`` (per-env tensors, ``None`` passed on as is): for
+        :class:`~lerobot_bgr.recovery.RetractRecovery` the end-effector position, rotation and gripper state;
+        for :class:`~lerobot_bgr.closed_loop.ClosedLoopRecovery` the observed state and the last action.
         """
         triggered = torch.zeros(self.num_envs, dtype=torch.bool)
         if self.trigger is not None:
@@ -151,21 +148,17 @@ class BGRController:
             if ids.numel():
                 if self.skew:
                     self.memory.add(ids, torch.as_tensor(avoid_points)[ids])
-                self.recovery.start(
-                    ids,
-                    torch.as_tensor(eef_pos)[ids],
-                    None if eef_rot is None else torch.as_tensor(eef_rot)[ids],
-                    None if gripper_closed is None else torch.as_tensor(gripper_closed)[ids],
-                )
+                self.recovery.start(ids, *(None if x is None else torch.as_tensor(x)[ids] for x in recovery_inputs))
                 self.recoveries[ids] += 1
                 for i in ids.tolist():
                     self.trigger_steps[i].append(int(self._step[i]))
         self._step += 1
         return triggered
 
-    def recovery_actions(self, env_ids) -> Tensor:
-        """Next raw recovery action of each listed (recovering) env."""
-        return self.recovery.next_action(env_ids)
+    def recovery_actions(self, env_ids, *inputs: Tensor) -> Tensor:
+        """Next raw recovery action of each listed (recovering) env (a closed-loop recovery also takes
+        their observed states)."""
+        return self.recovery.next_action(env_ids, *inputs)
 
     def num_samples_for(self, env_ids, num_samples: int) -> Tensor:
         """How many chunks each listed env should sample: N once it has a failure to avoid, else 1."""
@@ -183,7 +176,11 @@ class BGRController:
         return skew_select_batched(candidates, points.to(candidates), mask.to(candidates.device))
 
     def records(
-        self, chosen: Tensor | None = None, clearance: Tensor | None = None, triggered=None
+        self,
+        chosen: Tensor | None = None,
+        clearance: Tensor | None = None,
+        triggered=None,
+        recovery_outcomes: list[str] | None = None,
     ) -> list[StepRecord]:
         """Telemetry for the step just observed, one record per env (see :class:`StepRecord`)."""
         mon = self.trigger if isinstance(self.trigger, ProgressMonitor) else None
@@ -201,6 +198,7 @@ class BGRController:
                     chosen_candidate=int(chosen[i]) if chosen is not None and chosen[i] >= 0 else -1,
                     min_distance=float(clearance[i]) if clearance is not None else float("nan"),
                     num_avoid=int(self.memory.counts[i]),
+                    recovery_outcome=recovery_outcomes[i] if recovery_outcomes is not None else "",
                 )
             )
         return out

@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController, Mode
-from lerobot_bgr.recovery import ActionLayout, RetractRecovery
+from lerobot_bgr.closed_loop import ClosedLoopRecovery
+from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 
 
@@ -118,15 +120,9 @@ def run_episode(
     env_gen = torch.Generator().manual_seed(seed)
     blocked = world.sample_blocked(env_gen)
     pol_gen = torch.Generator().manual_seed(10_000 + seed)
-    recovery = RetractRecovery(
-        1,
-        ActionLayout(action_dim=2, position=(0, 2), rotation=None, gripper=None, lift_axis=None),
-        lift_height=0.0,
-        home_position=(0.0, 0.0),
-        open_steps=0,
-        lift_steps=1,
-        home_steps=12,
-        settle_steps=0,
+    space = ActionSpace("absolute_ee", action_dim=2, state_dim=2, position=(0, 1), state_position=(0, 1))
+    recovery = ClosedLoopRecovery(
+        1, space, home_position=(0.0, 0.0), lift_height=0.0, settle_steps=0, max_step=2 * world.step_size
     )
     ctrl = BGRController.from_mode(
         mode,
@@ -136,8 +132,8 @@ def run_episode(
         monitor_kwargs={"expected_progress_per_step": world.step_size, "k": k, "n_std": n_std},
         interval_steps=interval_steps or world.expert_length + 20,
     )
+    loop = BGRStepLoop(ctrl, space, chunk_size=world.chunk, num_samples=num_samples)
     pos = torch.zeros(2)
-    queue: list[Tensor] = []
     path, records = [pos.clone()], []
 
     def finish(success: bool, steps: int) -> EpisodeResult:
@@ -152,23 +148,15 @@ def run_episode(
             records,
         )
 
+    def sample(env_ids: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+        return world.sample_chunks(pos, int(counts[0]), pol_gen)
+
     for t in range(horizon):
-        chosen = clearance = None
-        if ctrl.recovering[0]:
-            target = ctrl.recovery_actions([0])[0]
-            queue.clear()  # the failed strategy's remaining actions are dropped
-        else:
-            if not queue:
-                n = int(ctrl.num_samples_for([0], num_samples)[0])
-                cands = world.sample_chunks(pos, n, pol_gen)
-                chosen, clearance = ctrl.choose([0], cands.unsqueeze(0))
-                queue = list(cands[int(chosen[0])])
-            target = queue.pop(0)
-        pos = world.move(pos, target, blocked)
+        probs = world.value_distribution(pos, pol_gen).unsqueeze(0) if ctrl.needs_values else None
+        out = loop.step(pos.unsqueeze(0), probs, sample)
+        records.extend(out.records)
+        pos = world.move(pos, out.actions[0], blocked)
         path.append(pos.clone())
         if world.success(pos, blocked):
             return finish(True, t + 1)
-        probs = world.value_distribution(pos, pol_gen).unsqueeze(0) if ctrl.needs_values else None
-        triggered = ctrl.observe(probs, pos.unsqueeze(0), pos.unsqueeze(0))
-        records.extend(ctrl.records(chosen, clearance, triggered))
     return finish(False, horizon)

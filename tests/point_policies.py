@@ -86,19 +86,30 @@ def make_checkpoint(
     return out
 
 
-# The geometry of the planar point robot, as bgr config fields and as the equivalent CLI flags.
+# The geometry of the planar point robot, as bgr config overrides and as the equivalent CLI flags.
 POINT_GEOMETRY = BGR_GEOMETRY
 
 
 def _flag(v) -> str:
     if v is None:
         return "null"
-    if isinstance(v, tuple):
+    if isinstance(v, tuple | list):
         return "[" + ",".join(str(x) for x in v) + "]"
     return str(v)
 
 
-POINT_GEOMETRY_FLAGS = [f"--policy.{k}={_flag(v)}" for k, v in POINT_GEOMETRY.items()]
+def cli_flags(overrides: dict, prefix: str = "--policy") -> list[str]:
+    """``{"k": 8, "recovery": {"settle_steps": 0}}`` -> ``["--policy.k=8", "--policy.recovery.settle_steps=0"]``."""
+    out = []
+    for k, v in overrides.items():
+        if isinstance(v, dict):
+            out += cli_flags(v, f"{prefix}.{k}")
+        else:
+            out.append(f"{prefix}.{k}={_flag(v)}")
+    return out
+
+
+POINT_GEOMETRY_FLAGS = cli_flags(POINT_GEOMETRY)
 
 
 def point_env_features(task: str = "test", **env_kwargs):
@@ -115,19 +126,20 @@ def point_env_features(task: str = "test", **env_kwargs):
 
 def make_bgr(base: Path, value: Path, mode: str = "bgr", env_kwargs: dict | None = None, **overrides):
     """A bgr policy over two checkpoints, on the point env's features, with its own processors."""
-    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+    from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
     from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
 
     inputs, outputs = point_env_features(**(env_kwargs or {}))
-    cfg = BGRConfig(
+    cfg = make_bgr_config(
+        POINT_GEOMETRY,
+        overrides,
         device="cpu",
         base_policy_path=str(base),
         value_policy_path=str(value),
         mode=mode,
         input_features=inputs,
         output_features=outputs,
-        **(POINT_GEOMETRY | overrides),
     )
     pre, post = make_bgr_pre_post_processors(cfg)
     return BGRPolicy(cfg), pre, post

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,7 @@ from point_policies import (
     tiny_diffusion_config,
 )
 
+from lerobot_bgr.recovery import RetractRecovery
 from lerobot_bgr_envs.point import PointGoalsEnv
 from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
 from lerobot_policy_bgr.evaluate import evaluate
@@ -84,19 +86,19 @@ def test_one_env_recovering_does_not_disturb_another(ckpts):
         return p
 
     policy._value_distribution = fake_values
-    batch = obs_batch([[0.0, 0.0], [0.1, 0.1]])
+    batch = obs_batch([[0.3, 0.0], [0.1, 0.1]])  # env 0 away from home: its recovery takes several steps
     for step[0] in range(3):
         policy.select_action(pre(batch))
-    st = policy._state
-    queue1, cursor1 = st.queue[1].clone(), int(st.cursor[1])
+    loop = policy.step_loop
+    queue1, cursor1 = loop.queue[1].clone(), int(loop.cursor[1])
     step[0] = 3
     policy.select_action(pre(batch))  # env 0 has k steps of history now: it triggers
     ctrl = policy.controller
     assert ctrl.recovering.tolist() == [True, False] and ctrl.recoveries.tolist() == [1, 0]
     assert ctrl.memory.counts.tolist() == [1, 0]
-    torch.testing.assert_close(st.queue[1], queue1)  # env 1 keeps its chunk and position in it
-    assert int(st.cursor[1]) == cursor1 + 1
-    assert bool(st.fresh[0]) and not bool(st.fresh[1])
+    torch.testing.assert_close(loop.queue[1], queue1)  # env 1 keeps its chunk and position in it
+    assert int(loop.cursor[1]) == cursor1 + 1
+    assert bool(loop.fresh[0]) and not bool(loop.fresh[1])
 
 
 def test_point_seedless_resets_continue_the_seeded_stream():
@@ -214,11 +216,20 @@ def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):
         (broken / f).write_bytes((base / f).read_bytes())
     with pytest.raises(FileNotFoundError, match="missing.*policy_preprocessor.json"):
         make_bgr(broken, value)
-    with pytest.raises(ValueError, match="skew_action_dims"):
-        make_bgr(base, value, skew_action_dims=(0, 5), avoid_state_dims=(0, 1))
+    with pytest.raises(ValueError, match=r"position dims \(0, 5\) out of range for the 2-D actions"):
+        make_bgr(base, value, action_space={"position_dims": (0, 5)})
+    with pytest.raises(ValueError, match=r"position dims \(0, 1\) \(actions\) and state position dims \(0,\)"):
+        make_bgr(base, value, action_space={"state_position_dims": (0,)})
+    with pytest.raises(ValueError, match="home_position must have 2 values"):
+        make_bgr(base, value, recovery={"home_position": (0.0, 0.0, 1.0)})
+    with pytest.raises(ValueError, match="only supported for absolute_ee"):
+        make_bgr(base, value, action_space={"type": "delta_ee", "rotation_dims": (0, 3)})
+    # the point demos' actions are absolute targets: declared deltas, they would move a metre per step
+    with pytest.raises(ValueError, match="more than a quarter of the .* range observed"):
+        make_bgr(base, value, action_space={"type": "delta_ee"})
     with pytest.raises(ValueError, match="value head has 50 bins"):
         make_bgr(base, value, num_bins=20)
-    from point_policies import POINT_GEOMETRY, point_env_features
+    from point_policies import point_env_features
 
     from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 
@@ -232,7 +243,6 @@ def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):
                 value_policy_path=str(value),
                 input_features=inputs,
                 output_features=outputs,
-                **POINT_GEOMETRY,
             )
         )
 
@@ -282,6 +292,24 @@ def test_lerobot_eval_with_type_and_with_saved_path(ckpts, tmp_path):
         [f"--policy.path={tmp_path / 'saved'}", "--policy.mode=interval", "--policy.interval_steps=30"],
         tmp_path / "by_path",
     )
+    # a checkpoint whose config.json was written by version 1 (flat geometry) still evaluates
+    v1 = tmp_path / "saved_v1"
+    shutil.copytree(tmp_path / "saved", v1)
+    shutil.copy(Path(__file__).parent / "fixtures" / "bgr_v1_point_config.json", v1 / "config.json")
+    _eval([f"--policy.path={v1}", "--policy.interval_steps=10"], tmp_path / "by_v1_path")
+    loaded = BGRPolicy.from_pretrained(v1)
+    assert loaded.config.mode == "bgr_no_skew" and loaded.config.recovery.mode == "open_loop"
+    assert isinstance(loaded.make_controller(1).recovery, RetractRecovery)
+
+
+def test_value_head_records_the_demos_mean_start_as_home(demos, ckpts):
+    from lerobot.datasets import LeRobotDataset
+
+    ds = LeRobotDataset(REPO, root=demos)
+    firsts = torch.stack([ds[int(i)]["observation.state"] for i in ds.meta.episodes["dataset_from_index"]])
+    policy, _, _ = make_bgr(*ckpts)
+    torch.testing.assert_close(torch.tensor(policy.value.config.start_state_mean), firsts.mean(0))
+    torch.testing.assert_close(policy.make_controller(1).recovery.home[0], firsts.mean(0))
 
 
 def test_lerobot_train_bgr_jointly_then_frozen_base(demos, ckpts, tmp_path):

@@ -44,19 +44,18 @@ WORKSPACE_HIGH = np.array([0.35, 0.40, TABLE_OFFSET[2] + 0.55])
 ACTION_LOW = np.concatenate([WORKSPACE_LOW, [-np.pi] * 3, [-1.0]]).astype(np.float32)
 ACTION_HIGH = np.concatenate([WORKSPACE_HIGH, [np.pi] * 3, [1.0]]).astype(np.float32)
 
-BGR_GEOMETRY = dict(
-    skew_action_dims=(0, 1, 2),
-    avoid_state_dims=(0, 1, 2),
-    eef_pos_state_dims=(0, 1, 2),
-    action_position_dims=(0, 3),
-    action_rotation_dims=(3, 6),
-    gripper_index=6,
-    gripper_open=-1.0,
-    lift_axis=2,
-    lift_height=RETRACT_HEIGHT,
-    home_position=HOME_POSITION,
-    home_rotation=HOME_ROTATION,
-)
+# bgr overrides for these tasks (BGRConfig fields, parts as dicts). The action space ([xyz, r, gripper], absolute)
+# is what bgr derives for 7-D absolute actions. The benchmark's recorded results use the open-loop retract with
+# the orientation taken from the last command, so these tasks keep it until closed loop is measured on them.
+BGR_GEOMETRY = {
+    "action_space": {"type": "absolute_ee", "state_rotation_dims": ()},
+    "recovery": {
+        "mode": "open_loop",
+        "lift_height": RETRACT_HEIGHT,
+        "home_position": HOME_POSITION,
+        "home_rotation": HOME_ROTATION,
+    },
+}
 
 
 def tool_to_world_rotvec(r: np.ndarray) -> np.ndarray:

@@ -17,20 +17,10 @@ TASKS = ("train", "test")
 
 # How a bgr policy should read this robot (BGRConfig fields): planar absolute position actions, the position
 # first in the state, no gripper or orientation; recovery goes straight back to home (0, 0).
-BGR_GEOMETRY = dict(
-    k=8,
-    skew_action_dims=(0, 1),
-    avoid_state_dims=(0, 1),
-    eef_pos_state_dims=(0, 1),
-    action_position_dims=(0, 2),
-    action_rotation_dims=None,
-    gripper_index=None,
-    lift_axis=None,
-    home_position=(0.0, 0.0),
-    recovery_lift_steps=1,
-    recovery_home_steps=15,
-    recovery_settle_steps=0,
-)
+# bgr overrides for this robot (BGRConfig fields): the monitor looks back 8 steps (an expert needs ~40). The
+# action space (2-D absolute targets: no rotation, gripper or lift axis) is what bgr derives from the action
+# size, and home is the demos' mean start (the origin), recorded by the value head.
+BGR_GEOMETRY = {"k": 8}
 
 
 class PointGoalsEnv(gym.Env):

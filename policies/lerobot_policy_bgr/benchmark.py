@@ -136,19 +136,21 @@ def _make_bgr(
     from lerobot.configs.types import FeatureType
     from lerobot.envs.utils import env_to_policy_features
 
-    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+    from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
     from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
 
     feats = env_to_policy_features(_env_config(env_type, variant, preset))
-    cfg = BGRConfig(
+    cfg = make_bgr_config(
+        _load(TASKS[env_type].geometry),
+        preset.bgr_args,
+        overrides or {},
         device="cpu",
         base_policy_path=str(base),
         value_policy_path=str(value),
         mode=mode,
         input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
         output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
-        **(_load(TASKS[env_type].geometry) | preset.bgr_args | (overrides or {})),
     )
     pre, post = make_bgr_pre_post_processors(cfg)
     return BGRPolicy(cfg), pre, post

@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import draccus
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-from lerobot.utils.constants import OBS_STATE
 
 from lerobot_bgr.algorithm import MODES
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
+from lerobot_policy_bgr.bgr.geometry import V1_FIELDS, ActionSpaceConfig, RecoveryConfig, SkewConfig, migrate_v1
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+
+CONFIG_VERSION = 2  # 1: flat geometry fields (still read, see geometry.migrate_v1)
 
 
 def _default_base() -> DiffusionConfig:
@@ -25,10 +30,18 @@ def _load_sub_config(path: str, expected: str, role: str) -> PreTrainedConfig:
     p = Path(path)
     if p.exists() and not (p / "config.json").is_file():
         raise FileNotFoundError(f"{role} checkpoint {p} has no config.json")
+    if not p.exists() and is_local(path):
+        raise FileNotFoundError(f"{role} checkpoint {p} does not exist (--policy.{role}_policy_path)")
     cfg = PreTrainedConfig.from_pretrained(path)
     if cfg.type != expected:
         raise ValueError(f"{role} checkpoint {path} is a {cfg.type!r} policy; bgr needs a {expected!r} one")
     return cfg
+
+
+def is_local(path: str) -> bool:
+    """A hub id is ``owner/name``; anything else (or anything that exists on disk) is a local path."""
+    p = Path(path)
+    return p.exists() or p.is_absolute() or path.startswith(".") or path.count("/") != 1
 
 
 @PreTrainedConfig.register_subclass("bgr")
@@ -38,8 +51,8 @@ class BGRConfig(PreTrainedConfig):
 
     Paper: "To Err is Robotic: Rapid Value-Based Trial-and-Error during Deployment". At every step the value
     head scores the observation and a progress monitor decides whether the current strategy is failing; on
-    a trigger the arm retracts, the failure point is remembered, and later chunks are chosen best-of-N away
-    from remembered failures.
+    a trigger the robot is driven home, the failure point is remembered, and later chunks are chosen
+    best-of-N away from remembered failures.
 
     Sub-policies: ``base_policy_path`` / ``value_policy_path`` load trained checkpoints (local folder or hub
     id); without them ``base`` / ``value`` configure fresh sub-policies that ``lerobot-train
@@ -48,10 +61,13 @@ class BGRConfig(PreTrainedConfig):
     Modes (one code path for the paper's comparison): ``base`` (no monitoring), ``interval`` (recover every
     ``interval_steps``), ``bgr_no_skew``, ``bgr``.
 
-    Geometry (defaults fit absolute end-effector actions ``[x, y, z, rotvec(3), gripper]`` and a state that
-    starts with the end-effector position): skewing compares ``skew_action_dims`` of candidate chunks with
-    avoidance points read from ``avoid_state_dims`` of ``avoid_state_key``; recovery starts at the observed
-    end-effector position (``eef_pos_state_dims``) and the last commanded orientation and gripper.
+    The robot: ``action_space`` (absolute or delta end-effector, or joint positions; which dims), ``recovery``
+    (closed loop by default) and ``skew`` (distance scale) — see ``lerobot_policy_bgr.bgr.geometry``. Their
+    defaults fit the common layouts, so usually only ``--policy.action_space.type`` is needed.
+
+    Everything is checked in :meth:`validate` when the policy is built, and sub-checkpoint configs are read
+    on first use (:meth:`resolve_sub_configs`), not while the CLI parses: errors then reach the user with
+    their own message.
     """
 
     base_policy_path: str | None = None
@@ -77,23 +93,9 @@ class BGRConfig(PreTrainedConfig):
     # benchmark calibrates progress_ratio on base-mode rollouts with it (lerobot_bgr.calibration)
     record_values: bool = False
 
-    skew_action_dims: tuple[int, ...] = (0, 1, 2)
-    avoid_state_key: str = OBS_STATE
-    avoid_state_dims: tuple[int, ...] = (0, 1, 2)
-    eef_pos_state_dims: tuple[int, ...] = (0, 1, 2)
-
-    action_position_dims: tuple[int, int] = (0, 3)
-    action_rotation_dims: tuple[int, int] | None = (3, 6)
-    gripper_index: int | None = 6
-    gripper_open: float = -1.0
-    lift_axis: int | None = 2
-    lift_height: float = 0.10
-    home_position: tuple[float, ...] | None = None
-    home_rotation: tuple[float, float, float] | None = None
-    recovery_open_steps: int = 5
-    recovery_lift_steps: int = 15
-    recovery_home_steps: int = 20
-    recovery_settle_steps: int = 5
+    action_space: ActionSpaceConfig = field(default_factory=ActionSpaceConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    skew: SkewConfig = field(default_factory=SkewConfig)
 
     rerun: str | None = None  # None (off), "spawn", "save:<file.rrd>" or "connect:<host:port>"
     rerun_env: int = 0  # which env of a vectorised eval to stream
@@ -103,21 +105,50 @@ class BGRConfig(PreTrainedConfig):
     optimizer_weight_decay: float = 1e-6
 
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=dict)  # sub-policies normalise
+    config_version: int = CONFIG_VERSION
+
+    # Version-1 names (flat geometry) of action_space.* / recovery.* fields: read from checkpoints saved
+    # before the nested config, moved into the nested parts in __post_init__, never saved. Deprecated.
+    skew_action_dims: tuple[int, ...] | None = None
+    avoid_state_key: str | None = None
+    avoid_state_dims: tuple[int, ...] | None = None
+    eef_pos_state_dims: tuple[int, ...] | None = None
+    action_position_dims: tuple[int, ...] | None = None
+    action_rotation_dims: tuple[int, ...] | None = None
+    gripper_index: int | None = None
+    gripper_open: float | None = None
+    lift_axis: int | None = None
+    lift_height: float | None = None
+    home_position: tuple[float, ...] | None = None
+    home_rotation: tuple[float, ...] | None = None
+    recovery_open_steps: int | None = None
+    recovery_lift_steps: int | None = None
+    recovery_home_steps: int | None = None
+    recovery_settle_steps: int | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.num_samples < 1:
-            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
-        if self.k < 1:
-            raise ValueError(f"k must be >= 1, got {self.k}")
-        if len(self.skew_action_dims) != len(self.avoid_state_dims):
-            raise ValueError(
-                f"skew_action_dims {self.skew_action_dims} and avoid_state_dims {self.avoid_state_dims} must "
-                f"have the same length: Eq. (skew) compares actions with remembered states dim by dim"
-            )
-        # Sub-configs from checkpoints now, so the dataset windows (delta indices) match a loaded base.
+        self._resolved = False
+        v1 = {k: getattr(self, k) for k in V1_FIELDS}
+        if any(v is not None for v in v1.values()):
+            logging.getLogger(__name__).info("bgr: moving version-1 geometry fields into action_space / recovery")
+            migrate_v1(v1, self.action_space, self.recovery)
+            for k in V1_FIELDS:
+                setattr(self, k, None)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        """config.json without the (always empty) version-1 fields."""
+        raw = draccus.encode(self, PreTrainedConfig)
+        for k in V1_FIELDS:
+            raw.pop(k, None)
+        with open(Path(save_directory) / "config.json", "w") as f:
+            json.dump(raw, f, indent=4)
+
+    def resolve_sub_configs(self) -> None:
+        """Read the sub-checkpoints' configs (once), so the dataset windows match a loaded base, and apply
+        the inference overrides."""
+        if getattr(self, "_resolved", False):
+            return
         if self.base_policy_path:
             self.base = _load_sub_config(self.base_policy_path, "diffusion", "base")
         if self.value_policy_path:
@@ -126,15 +157,48 @@ class BGRConfig(PreTrainedConfig):
             self.base.noise_scheduler_type = self.base_noise_scheduler_type
         if self.base_num_inference_steps is not None:
             self.base.num_inference_steps = self.base_num_inference_steps
-        if self.value.num_bins != self.num_bins:
-            raise ValueError(f"the value head has {self.value.num_bins} bins, the bgr config expects {self.num_bins}")
         for sub in (self.base, self.value):
             sub.device = self.device
+        self._resolved = True
         if self.base.pretrained_backbone_weights and not self.base_policy_path:
             logging.getLogger(__name__).warning(
                 "bgr base config asks for pretrained backbone weights %s; they must be downloadable",
                 self.base.pretrained_backbone_weights,
             )
+
+    def validate(self) -> None:
+        """Every check that needs no model: raised when the policy is built, each with its own message."""
+        if self.config_version != CONFIG_VERSION:
+            raise ValueError(f"bgr config_version {self.config_version} is not supported (this is {CONFIG_VERSION})")
+        if self.mode not in MODES:
+            raise ValueError(f"--policy.mode must be one of {MODES}, got {self.mode!r}")
+        if self.num_samples < 1:
+            raise ValueError(f"--policy.num_samples must be >= 1, got {self.num_samples}")
+        if self.k < 1:
+            raise ValueError(f"--policy.k must be >= 1, got {self.k}")
+        if not (math.isfinite(self.n_std) and self.n_std >= 0):
+            raise ValueError(f"--policy.n_std must be a finite number >= 0, got {self.n_std}")
+        if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):
+            raise ValueError(f"--policy.progress_ratio must be a finite number > 0, got {self.progress_ratio}")
+        rate = self.expected_progress_per_step
+        if rate is not None and not 0 < rate <= 1:
+            raise ValueError(f"--policy.expected_progress_per_step must lie in (0, 1], got {rate}")
+        if self.interval_steps is not None and self.interval_steps < 1:
+            raise ValueError(f"--policy.interval_steps must be >= 1, got {self.interval_steps}")
+        if self.max_recoveries is not None and self.max_recoveries < 0:
+            raise ValueError(f"--policy.max_recoveries must be >= 0, got {self.max_recoveries}")
+        if self.base_num_inference_steps is not None and self.base_num_inference_steps < 1:
+            raise ValueError(f"--policy.base_num_inference_steps must be >= 1, got {self.base_num_inference_steps}")
+        for part in (self.action_space, self.recovery, self.skew):
+            part.validate()
+        if self.recovery.mode == "open_loop" and self.action_space.type != "absolute_ee":
+            raise ValueError(
+                f"--policy.recovery.mode=open_loop plays a fixed plan of absolute end-effector targets; "
+                f"{self.action_space.type} actions need --policy.recovery.mode=closed_loop"
+            )
+        self.resolve_sub_configs()
+        if self.value.num_bins != self.num_bins:
+            raise ValueError(f"the value head has {self.value.num_bins} bins, the bgr config expects {self.num_bins}")
 
     @property
     def trains_base(self) -> bool:
@@ -142,10 +206,12 @@ class BGRConfig(PreTrainedConfig):
 
     @property
     def observation_delta_indices(self) -> list | None:
+        self.resolve_sub_configs()
         return self.base.observation_delta_indices
 
     @property
     def action_delta_indices(self) -> list | None:
+        self.resolve_sub_configs()
         return self.base.action_delta_indices
 
     @property
@@ -154,6 +220,7 @@ class BGRConfig(PreTrainedConfig):
 
     @property
     def drop_n_last_frames(self) -> int:
+        self.resolve_sub_configs()
         return getattr(self.base, "drop_n_last_frames", 0)
 
     def get_optimizer_preset(self) -> AdamWConfig:
@@ -164,3 +231,23 @@ class BGRConfig(PreTrainedConfig):
 
     def validate_features(self) -> None:
         """Checked against the env/dataset features when the policy is built (see ``BGRPolicy``)."""
+
+
+_PARTS = {"action_space": ActionSpaceConfig, "recovery": RecoveryConfig, "skew": SkewConfig}
+
+
+def make_bgr_config(*layers: dict, **fields) -> BGRConfig:
+    """A ``BGRConfig`` from layers of overrides, later ones winning, merged part by part: a layer may give
+    ``{"recovery": {"mode": "open_loop"}}`` (a dict of that part's fields) without dropping another layer's
+    ``recovery.home_position``."""
+    merged: dict = {}
+    for layer in (*layers, fields):
+        for key, value in layer.items():
+            if key in _PARTS and isinstance(value, dict):
+                merged[key] = {**merged.get(key, {}), **value}
+            else:
+                merged[key] = value
+    for key, cls in _PARTS.items():
+        if isinstance(merged.get(key), dict):
+            merged[key] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in merged[key].items()})
+    return BGRConfig(**merged)

@@ -1,7 +1,5 @@
 """The ``bgr`` policy: Algorithm 1 around any LeRobot diffusion policy, per env of a vectorised rollout."""
 
-from __future__ import annotations
-
 import dataclasses
 import os
 from pathlib import Path
@@ -11,61 +9,64 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_PREFIX
 from torch import Tensor
 
+from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController
+from lerobot_bgr.closed_loop import ClosedLoopRecovery
 from lerobot_bgr.recovery import ActionLayout, RetractRecovery
+from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+from lerobot_policy_bgr.bgr.geometry import check_ranges
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, is_local, make_sub_policies
 
 
 class _RolloutState:
-    """Everything per batch row of a rollout: queues, base observation history, last action, telemetry."""
+    """Everything per batch row of a rollout: the step loop, the base's observation history, telemetry."""
 
-    def __init__(self, policy: BGRPolicy, num_envs: int) -> None:
+    def __init__(self, policy: "BGRPolicy", num_envs: int) -> None:
         self.num_envs = num_envs
-        self.controller = policy.make_controller(num_envs)
-        base_cfg = policy.base.config
-        self.n_obs = base_cfg.n_obs_steps
-        self.chunk = base_cfg.n_action_steps
-        self.action_dim = int(base_cfg.output_features[ACTION].shape[0])
-        self.queue = torch.zeros(num_envs, self.chunk, self.action_dim)
-        self.cursor = torch.full((num_envs,), self.chunk, dtype=torch.long)  # == chunk: empty
+        self.loop = policy.make_step_loop(num_envs)
+        self.n_obs = policy.base.config.n_obs_steps
         self.history: dict[str, Tensor] = {}
-        self.fresh = torch.ones(num_envs, dtype=torch.bool)  # history must restart from the next obs
-        self.last_action: Tensor | None = None
         self.records: list[StepRecord] = []
         self.value_probs: list[Tensor] = []  # [num_envs, B] per step, with ``record_values``
 
+    @property
+    def controller(self) -> BGRController:
+        return self.loop.controller
+
     def push_history(self, obs: dict[str, Tensor]) -> None:
-        """Append this step's (normalised) base inputs; envs flagged fresh get the obs copied n_obs times."""
+        """Append this step's (normalised) base inputs; envs the loop flags fresh get the obs copied n_obs times."""
+        fresh = self.loop.fresh.to(next(iter(obs.values())).device) if obs else None
         for key, x in obs.items():
             if key not in self.history:
                 self.history[key] = x.unsqueeze(1).repeat(1, self.n_obs, *([1] * (x.ndim - 1)))
                 continue
             h = torch.cat([self.history[key][:, 1:], x.unsqueeze(1)], dim=1)
-            if self.fresh.any():
-                h[self.fresh] = x[self.fresh].unsqueeze(1).expand_as(h[self.fresh])
+            if fresh.any():
+                h[fresh] = x[fresh].unsqueeze(1).expand_as(h[fresh])
             self.history[key] = h
-        self.fresh[:] = False
+        self.loop.fresh[:] = False
 
 
 class BGRPolicy(PreTrainedPolicy):
     """Bellman-Guided Retrials (BGR) around a diffusion base policy.
 
-    Paper: "To Err is Robotic: Rapid Value-Based Trial-and-Error during Deployment" (Algorithm 1; the
-    decisions themselves live in :class:`lerobot_bgr.BGRController`). Per env and step: the value head scores
-    the observation, the progress monitor decides; on a trigger the queued actions are dropped, the retract
-    recovery runs to completion, the failure point joins the env's avoidance set, and the base policy resumes
-    with a fresh observation history. At each chunk boundary an env with an empty avoidance set samples one
-    chunk; the others sample ``num_samples`` — all envs that need a chunk in one batched diffusion call — and
-    execute the chunk farthest from their failures. Actions leave in raw (unnormalised) action space.
+    Paper: "To Err is Robotic: Rapid Value-Based Trial-and-Error during Deployment" (Algorithm 1, run step by
+    step by :class:`lerobot_bgr.step_loop.BGRStepLoop`). This adapter feeds the loop: the value head's
+    distribution of each observation, the observed state, and a sampler that draws chunks from the base
+    policy — all envs that need a chunk in one batched diffusion call. Actions leave in raw action space.
+
+    Built from a config with features but without dataset statistics or checkpoints (LeRobot's policy
+    contract), it is not :attr:`ready` and refuses to act until it is trained or loads sub-policies.
     """
 
     config_class = BGRConfig
     name = "bgr"
 
-    def __init__(self, config: BGRConfig, dataset_stats=None, dataset_meta=None, **kwargs) -> None:
+    def __init__(self, config: BGRConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
+        config.validate()
         self.config = config
         base, value = make_sub_policies(config, dataset_stats, dataset_meta)
         check_compatibility(config, base, value)
@@ -74,6 +75,11 @@ class BGRPolicy(PreTrainedPolicy):
         self._base_io, self._value_io = base, value
         if not config.trains_base:
             self.base.requires_grad_(False)
+        # geometry is checked against the real features as soon as the policy could act
+        self.action_space: ActionSpace | None = None
+        if self.ready:
+            self.action_space = self.build_action_space()
+            self.make_step_loop(1)  # home, skew scale, recovery, monitor: refused now rather than at step 1
         self._state: _RolloutState | None = None
         self._rerun = None
         self._last_records: list[StepRecord] = []
@@ -88,6 +94,22 @@ class BGRPolicy(PreTrainedPolicy):
     def value_sub(self) -> SubPolicy:
         return self._value_io
 
+    @property
+    def ready(self) -> bool:
+        """Whether both sub-policies carry normalisation statistics (trained, or loaded from checkpoints)."""
+        return self._base_io.ready and self._value_io.ready
+
+    def build_action_space(self) -> ActionSpace:
+        """The declared action space on the base's real sizes, checked against the demos' ranges."""
+        cfg = self.config.action_space
+        action_dim = int(self.base.config.output_features[ACTION].shape[0])
+        state_dim = int(self.base.config.input_features[cfg.state_key].shape[0])
+        space = cfg.build(action_dim, state_dim)
+        if cfg.check_ranges:
+            stats = self.base_sub.stats()
+            check_ranges(space, stats.get(ACTION, {}), stats.get(cfg.state_key, {}), cfg.state_key)
+        return space
+
     def monitor_kwargs(self) -> dict:
         """The ProgressMonitor's settings as this policy runs it (rate: the config's, else the value head's)."""
         cfg = self.config
@@ -99,6 +121,75 @@ class BGRPolicy(PreTrainedPolicy):
             "progress_ratio": cfg.progress_ratio,
             "num_bins": cfg.num_bins,
         }
+
+    def home_position(self, space: ActionSpace) -> Tensor | None:
+        """The recovery's home: the config's, else the demos' mean start state (recorded by the value head);
+        None where neither is known (closed loop: the episode's own start; open loop: stay lifted)."""
+        home = self.config.recovery.home_position
+        if home is not None:
+            return torch.tensor(home, dtype=torch.float32)
+        start = self.value.config.start_state_mean
+        if self.config.recovery.mode == "closed_loop" and start is not None:
+            if len(start) != space.state_dim:
+                raise ValueError(
+                    f"the value head's start_state_mean has {len(start)} values, {space.state_dim} expected"
+                )
+            return torch.tensor(start, dtype=torch.float32)[list(space.state_position)]
+        return None
+
+    def skew_scale(self, space: ActionSpace) -> Tensor | None:
+        """Eq. skew's per-dim distance scale: the config's; for joints, each joint's range in the base's
+        training statistics (joints differ in reach); else 1."""
+        scale = self.config.skew.scale
+        if scale is not None:
+            if len(scale) != space.position_dim:
+                raise ValueError(f"--policy.skew.scale needs {space.position_dim} values, got {len(scale)}")
+            return torch.tensor(scale, dtype=torch.float32)
+        if space.kind != "joint_position":
+            return None
+        stats = self.base_sub.stats().get(self.config.action_space.state_key, {})
+        if "min" not in stats or "max" not in stats:
+            return None
+        rng = (torch.as_tensor(stats["max"]) - torch.as_tensor(stats["min"])).float()[list(space.state_position)]
+        return rng.clamp_min(1e-3)
+
+    def make_recovery(self, num_envs: int, space: ActionSpace):
+        rc = self.config.recovery
+        home = self.home_position(space)
+        if rc.mode == "open_loop":
+            layout = ActionLayout(
+                action_dim=space.action_dim,
+                position=(min(space.position), max(space.position) + 1),
+                rotation=space.rotation,
+                gripper=space.gripper,
+                gripper_open=space.gripper_open,
+                lift_axis=space.lift_axis,
+            )
+            if list(space.position) != list(range(layout.position[0], layout.position[1])):
+                raise ValueError(f"open-loop recovery needs contiguous position dims, got {space.position}")
+            return RetractRecovery(
+                num_envs,
+                layout,
+                lift_height=rc.lift_height if space.lift_axis is not None else 0.0,
+                home_position=home,
+                home_rotation=rc.home_rotation,
+                open_steps=rc.open_steps if space.gripper is not None else 0,
+                lift_steps=rc.lift_steps,
+                home_steps=rc.home_steps,
+                settle_steps=rc.settle_steps,
+            )
+        return ClosedLoopRecovery(
+            num_envs,
+            space,
+            home_position=home,
+            home_rotation=rc.home_rotation,
+            lift_height=rc.lift_height if space.lift_axis is not None else 0.0,
+            open_steps=rc.open_steps if space.gripper is not None else 0,
+            settle_steps=rc.settle_steps,
+            tracking_patience=rc.tracking_patience,
+            max_steps=rc.max_steps,
+            **rc.closed_loop_bounds(space),
+        )
 
     def make_controller(self, num_envs: int) -> BGRController:
         cfg, vcfg = self.config, self.value.config
@@ -113,34 +204,41 @@ class BGRPolicy(PreTrainedPolicy):
             if vcfg.episode_length_mean is None:
                 raise ValueError("mode 'interval' needs --policy.interval_steps (the value head has no demo lengths)")
             interval = round(vcfg.episode_length_mean) + cfg.interval_buffer
-        layout = ActionLayout(
-            action_dim=int(self.base.config.output_features[ACTION].shape[0]),
-            position=tuple(cfg.action_position_dims),
-            rotation=None if cfg.action_rotation_dims is None else tuple(cfg.action_rotation_dims),
-            gripper=cfg.gripper_index,
-            gripper_open=cfg.gripper_open,
-            lift_axis=cfg.lift_axis,
-        )
-        recovery = RetractRecovery(
-            num_envs,
-            layout,
-            lift_height=cfg.lift_height if cfg.lift_axis is not None else 0.0,
-            home_position=cfg.home_position,
-            home_rotation=cfg.home_rotation,
-            open_steps=cfg.recovery_open_steps if cfg.gripper_index is not None else 0,
-            lift_steps=cfg.recovery_lift_steps,
-            home_steps=cfg.recovery_home_steps,
-            settle_steps=cfg.recovery_settle_steps,
-        )
+        space = self._require_action_space()
         return BGRController.from_mode(
             cfg.mode,
             num_envs,
-            avoid_dim=len(cfg.avoid_state_dims),
-            recovery=recovery,
+            avoid_dim=space.position_dim,
+            recovery=self.make_recovery(num_envs, space),
             monitor_kwargs=monitor,
             interval_steps=interval,
             max_recoveries=cfg.max_recoveries,
         )
+
+    def make_step_loop(self, num_envs: int) -> BGRStepLoop:
+        space = self._require_action_space()
+        return BGRStepLoop(
+            self.make_controller(num_envs),
+            space,
+            chunk_size=self.base.config.n_action_steps,
+            num_samples=self.config.num_samples,
+            skew_scale=self.skew_scale(space),
+        )
+
+    def _require_action_space(self) -> ActionSpace:
+        if not self.ready:
+            raise RuntimeError(
+                "this bgr policy was built without trained sub-policies (no dataset statistics): train it with "
+                "lerobot-train --policy.type=bgr, or give --policy.base_policy_path and --policy.value_policy_path"
+            )
+        if self.action_space is None:
+            self.action_space = self.build_action_space()
+        return self.action_space
+
+    @property
+    def step_loop(self) -> BGRStepLoop | None:
+        """The current rollout's step loop (None before the first step of a rollout)."""
+        return None if self._state is None else self._state.loop
 
     @property
     def controller(self) -> BGRController | None:
@@ -197,7 +295,12 @@ class BGRPolicy(PreTrainedPolicy):
         rows = torch.repeat_interleave(env_ids, counts)
         cond = {k: h[rows.to(h.device)] for k, h in st.history.items()}
         actions = self.base.predict_action_chunk(cond, noise=noise)  # normalised [R, n_action_steps, A]
-        return self.base_sub.postprocessor(actions).cpu()
+        chunks = self.base_sub.postprocessor(actions).cpu()
+        bad = ~torch.isfinite(chunks.flatten(1)).all(-1)
+        if bad.any():
+            envs = sorted(set(rows[bad].tolist()))
+            raise ValueError(f"the base policy produced a non-finite action chunk for env {envs}")
+        return chunks
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -205,79 +308,31 @@ class BGRPolicy(PreTrainedPolicy):
         num_envs = next(v for k, v in batch.items() if k.startswith(OBS_PREFIX)).shape[0]
         if self._state is None or self._state.num_envs != num_envs:
             self._state = _RolloutState(self, num_envs)
-        st, ctrl, cfg = self._state, self._state.controller, self.config
+        st, cfg = self._state, self.config
         self._check_finite(batch)
         st.push_history(self._base_inputs(batch))
-        probs = self._value_distribution(batch) if ctrl.needs_values or cfg.record_values else None
+        probs = self._value_distribution(batch) if st.controller.needs_values or cfg.record_values else None
         if cfg.record_values:
             st.value_probs.append(probs)
-
-        # Lines 6-10: judge the step; on a trigger drop the queue and plan the retract.
-        state = batch[cfg.avoid_state_key].cpu().float()
-        last = st.last_action
-        rot = None
-        if cfg.action_rotation_dims is not None:
-            lo, hi = cfg.action_rotation_dims
-            rot = last[:, lo:hi] if last is not None else torch.zeros(num_envs, 3)
-        closed = None
-        if cfg.gripper_index is not None and last is not None:
-            closed = (last[:, cfg.gripper_index] - cfg.gripper_open).abs() > 1e-6
-        triggered = ctrl.observe(
-            probs, state[:, list(cfg.avoid_state_dims)], state[:, list(cfg.eef_pos_state_dims)], rot, closed
-        )
-        st.cursor[triggered] = st.chunk
-        actions = torch.empty(num_envs, st.action_dim)
-        recovering = ctrl.recovering
-        if recovering.any():
-            ids = recovering.nonzero().flatten()
-            actions[ids] = ctrl.recovery_actions(ids)
-            st.fresh[ids] = True  # the base resumes from a fresh observation history
-
-        # Lines 3-4: a chunk for every env whose queue ran out, in one batched call.
-        chosen = torch.full((num_envs,), -1, dtype=torch.long)
-        clearance = torch.full((num_envs,), float("nan"))
-        need = ~recovering & (st.cursor >= st.chunk)
-        if need.any():
-            ids = need.nonzero().flatten()
-            counts = ctrl.num_samples_for(ids, cfg.num_samples)
-            chunks = self.sample_chunks(ids, counts)
-            start = torch.cumsum(counts, 0) - counts
-            pick = start.clone()
-            skewed = counts > 1
-            if skewed.any():
-                n = cfg.num_samples
-                rows = (start[skewed].unsqueeze(1) + torch.arange(n)).flatten()
-                cands = chunks[rows].reshape(int(skewed.sum()), n, st.chunk, st.action_dim)
-                idx, clear = ctrl.choose(ids[skewed], cands[..., list(cfg.skew_action_dims)])
-                pick[skewed] = start[skewed] + idx
-                chosen[ids[skewed]] = idx
-                clearance[ids[skewed]] = clear
-            chosen[ids[~skewed]] = 0
-            st.queue[ids] = chunks[pick]
-            st.cursor[ids] = 0
-        acting = ~recovering
-        if acting.any():
-            ids = acting.nonzero().flatten()
-            actions[ids] = st.queue[ids, st.cursor[ids]]
-            st.cursor[ids] += 1
-        st.last_action = actions.clone()
-        records = ctrl.records(chosen, clearance, triggered)
-        st.records.extend(records)
+        state = batch[cfg.action_space.state_key].cpu().float()
+        out = st.loop.step(state, probs, self.sample_chunks)
+        st.records.extend(out.records)
         if self._rerun is not None or cfg.rerun:
-            self._log_rerun(batch, probs, records, chunks if need.any() else None, need)
-        return actions.to(batch[cfg.avoid_state_key].device)
+            self._log_rerun(batch, probs, out)
+        return out.actions.to(batch[cfg.action_space.state_key].device)
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The base policy's next chunk (raw actions), unskewed: BGR acts step by step via select_action."""
         normed = self.base_sub.preprocessor(dict(batch))
         return self.base_sub.postprocessor(self.base.predict_action_chunk(normed))
 
-    def _log_rerun(self, batch, probs, records, chunks, need) -> None:
+    def _log_rerun(self, batch, probs, out) -> None:
         from lerobot_policy_bgr.bgr.rerun_log import RerunLogger
 
         if self._rerun is None:
             self._rerun = RerunLogger(self.config.rerun, self.config.rerun_env)
-        self._rerun.log_step(self, batch, probs, records, chunks, need)
+        keys = self.value.config.value_image_keys + list(self.base.config.image_features)
+        self._rerun.log_step(self._state.loop, out, batch, probs, keys)
 
     # ------------------------------------------------------------------------------------- training
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
@@ -321,7 +376,7 @@ class BGRPolicy(PreTrainedPolicy):
             proc.save_pretrained(save_directory)
 
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, *, config: BGRConfig | None = None, **kwargs) -> BGRPolicy:
+    def from_pretrained(cls, pretrained_name_or_path, *, config: BGRConfig | None = None, **kwargs) -> "BGRPolicy":
         path = str(pretrained_name_or_path)
         if not is_local(path):
             from huggingface_hub import snapshot_download

@@ -9,9 +9,10 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 from lerobot.policies.factory import make_pre_post_processors
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor import NormalizerProcessorStep, PolicyProcessorPipeline, UnnormalizerProcessorStep
 from lerobot.utils.constants import ACTION
 
+from lerobot_policy_bgr.bgr.configuration_bgr import is_local
 from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
 
 CHECKPOINT_FILES = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
@@ -25,17 +26,26 @@ class SubPolicy:
     preprocessor: PolicyProcessorPipeline
     postprocessor: PolicyProcessorPipeline
 
+    @property
+    def ready(self) -> bool:
+        """Whether it can act: its normaliser holds statistics (trained on, or loaded with, a dataset's)."""
+        steps = [s for s in self.preprocessor.steps if isinstance(s, NormalizerProcessorStep)]
+        return not steps or any(s.stats for s in steps)
+
+    def stats(self) -> dict:
+        """The normalisation statistics of its inputs and outputs (feature key -> {"min", "max", ...})."""
+        out: dict = {}
+        for pipe in (self.preprocessor, self.postprocessor):
+            for step in pipe.steps:
+                if isinstance(step, NormalizerProcessorStep | UnnormalizerProcessorStep):
+                    out.update(step.stats or {})
+        return out
+
     def save(self, directory: Path) -> None:
         directory.mkdir(parents=True, exist_ok=True)
         self.policy.save_pretrained(directory)
         self.preprocessor.save_pretrained(directory)
         self.postprocessor.save_pretrained(directory)
-
-
-def is_local(path: str) -> bool:
-    """A hub id is ``owner/name``; anything else (or anything that exists on disk) is a local path."""
-    p = Path(path)
-    return p.exists() or p.is_absolute() or path.startswith(".") or path.count("/") != 1
 
 
 def check_checkpoint_files(path: str, role: str) -> None:
@@ -61,13 +71,9 @@ def load_sub_policy(path: str, config: PreTrainedConfig, policy_cls, role: str, 
     return SubPolicy(policy, pre, post)
 
 
-def build_sub_policy(config, policy_cls, input_features, output_features, dataset_stats, dataset_meta, role):
-    """A fresh sub-policy for joint training, on the features of the bgr policy's dataset."""
-    if dataset_stats is None:
-        raise ValueError(
-            f"bgr has no {role} policy: give --policy.{role}_policy_path=<{role} checkpoint>, or train one "
-            f"with lerobot-train --policy.type=bgr on a dataset"
-        )
+def build_sub_policy(config, policy_cls, input_features, output_features, dataset_stats, dataset_meta):
+    """A fresh sub-policy on the features of the bgr policy's dataset, for joint training. Without dataset
+    statistics it is built all the same (LeRobot's policy contract) but is not :attr:`SubPolicy.ready`."""
     config.input_features = dict(input_features)
     config.output_features = dict(output_features)
     kwargs = {"dataset_meta": dataset_meta} if policy_cls is BGRValuePolicy else {}
@@ -81,15 +87,13 @@ def make_sub_policies(config, dataset_stats=None, dataset_meta=None) -> tuple[Su
     if config.base_policy_path:
         base = load_sub_policy(config.base_policy_path, config.base, DiffusionPolicy, "base", config.device)
     else:
-        base = build_sub_policy(config.base, DiffusionPolicy, feats_in, feats_out, dataset_stats, None, "base")
+        base = build_sub_policy(config.base, DiffusionPolicy, feats_in, feats_out, dataset_stats, None)
     if config.value_policy_path:
         value = load_sub_policy(config.value_policy_path, config.value, BGRValuePolicy, "value", config.device)
-        if dataset_meta is not None and config.value.episode_length_mean is None:
+        if dataset_meta is not None:  # trained on (again) here: progress targets come from this dataset
             value.policy.set_dataset_meta(dataset_meta)
     else:
-        value = build_sub_policy(
-            config.value, BGRValuePolicy, feats_in, feats_out, dataset_stats, dataset_meta, "value"
-        )
+        value = build_sub_policy(config.value, BGRValuePolicy, feats_in, feats_out, dataset_stats, dataset_meta)
     return base, value
 
 
@@ -126,29 +130,12 @@ def check_compatibility(config, base: SubPolicy, value: SubPolicy) -> None:
     env_act = (config.output_features or {}).get(ACTION)
     if env_act is not None and int(env_act.shape[0]) != action_dim:
         raise ValueError(f"the base policy outputs {action_dim}-D actions, the env expects {env_act.shape[0]}-D")
-    if any(not 0 <= d < action_dim for d in config.skew_action_dims):
-        raise ValueError(f"skew_action_dims {tuple(config.skew_action_dims)} out of range for {action_dim}-D actions")
-    for name, span in (
-        ("action_position_dims", config.action_position_dims),
-        ("action_rotation_dims", config.action_rotation_dims),
-    ):
-        if span is not None and not 0 <= span[0] < span[1] <= action_dim:
-            raise ValueError(f"{name} {tuple(span)} is not a slice of the {action_dim}-D actions")
-    if config.gripper_index is not None and not 0 <= config.gripper_index < action_dim:
-        raise ValueError(f"gripper_index {config.gripper_index} out of range for {action_dim}-D actions")
-    feats = base.policy.config.input_features
-    if config.avoid_state_key not in feats:
-        raise ValueError(f"avoid_state_key {config.avoid_state_key!r} is not a base policy input ({sorted(feats)})")
-    state_dim = int(feats[config.avoid_state_key].shape[0])
-    for name, dims in (
-        ("avoid_state_dims", config.avoid_state_dims),
-        ("eef_pos_state_dims", config.eef_pos_state_dims),
-    ):
-        if any(not 0 <= d < state_dim for d in dims):
-            raise ValueError(f"{name} {tuple(dims)} out of range for the {state_dim}-D {config.avoid_state_key}")
-    lo, hi = config.action_position_dims
-    if len(config.eef_pos_state_dims) != hi - lo:
-        raise ValueError(f"eef_pos_state_dims {config.eef_pos_state_dims} must match action_position_dims ({lo}, {hi})")
+    key = config.action_space.state_key
+    if key not in base.policy.config.input_features:
+        raise ValueError(
+            f"--policy.action_space.state_key {key!r} is not a base policy input "
+            f"({sorted(base.policy.config.input_features)})"
+        )
     if value.policy.config.num_bins != config.num_bins:
         raise ValueError(
             f"the value head has {value.policy.config.num_bins} bins, the bgr config expects {config.num_bins}"

@@ -70,6 +70,8 @@ class BGRValueConfig(PreTrainedConfig):
     episode_length_mean: float | None = None
     episode_length_median: float | None = None
     episode_length_by_task: dict[str, float] = field(default_factory=dict)
+    # the demos' mean first observation.state: the default home of a bgr recovery. Filled in by training.
+    start_state_mean: list[float] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()

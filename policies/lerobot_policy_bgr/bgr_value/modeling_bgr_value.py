@@ -1,13 +1,12 @@
 """The BGR value head: progress as a categorical distribution, trained on expert demos."""
 
-from __future__ import annotations
-
 import statistics
 from collections import defaultdict
 
 import torch
 import torchvision
 from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 
 from lerobot_bgr.progress import bin_centers, progress_to_bin, soft_bin_targets
@@ -62,6 +61,32 @@ def episode_tables(dataset_meta) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
     return start, length, dict(by_task)
 
 
+def episode_start_states(dataset_meta, key: str = OBS_STATE) -> Tensor | None:
+    """``[episodes, S]``: each episode's first ``key`` frame, read from the dataset's parquet files (only that
+    column); None where the dataset has no such feature or its data is not on disk (e.g. metadata only)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    if key not in (dataset_meta.features or {}):
+        return None
+    eps = dataset_meta.episodes
+    firsts = [int(i) for i in eps["dataset_from_index"]]
+    files = sorted({str(dataset_meta.get_data_file_path(int(e))) for e in eps["episode_index"]})
+    rows: dict[int, list[float]] = {}
+    for f in files:
+        path = dataset_meta.root / f
+        if not path.is_file():
+            return None
+        table = pq.read_table(path, columns=["index", key])
+        table = table.filter(pc.is_in(table["index"], value_set=pa.array(firsts, type=pa.int64())))
+        for i, v in zip(table["index"].to_pylist(), table[key].to_pylist(), strict=True):
+            rows[int(i)] = v
+    if len(rows) != len(firsts):
+        return None
+    return torch.tensor([rows[i] for i in firsts], dtype=torch.float32)
+
+
 class BGRValuePolicy(PreTrainedPolicy):
     """Value head ``V_phi`` of Bellman-Guided Retrials (BGR).
 
@@ -105,6 +130,8 @@ class BGRValuePolicy(PreTrainedPolicy):
         self.config.episode_length_mean = float(statistics.fmean(lengths))
         self.config.episode_length_median = float(statistics.median(lengths))
         self.config.episode_length_by_task = {t: float(statistics.fmean(v)) for t, v in sorted(by_task.items())}
+        starts = episode_start_states(dataset_meta)
+        self.config.start_state_mean = None if starts is None else [float(x) for x in starts.mean(0)]
 
     # ----------------------------------------------------------------------------------------------- inputs
     def _check_keys(self, batch: dict[str, Tensor]) -> None:

@@ -1,0 +1,178 @@
+"""Algorithm 1, one control step at a time, for a batch of envs: the loop every caller runs.
+
+Per step and env: judge the step (value head -> progress monitor); on a trigger drop the queued chunk,
+remember the failure point and start the recovery; while recovering, execute recovery actions; otherwise
+execute the queued chunk, and when it runs out sample a new one — one chunk for an env with no remembered
+failure, ``num_samples`` for the others, all in one call — and keep the one farthest from the env's
+failures (Eq. skew, in the action space's position units divided by ``skew_scale``).
+
+The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
+that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
+and the rerun view all go through :meth:`BGRStepLoop.step`, so they cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from lerobot_bgr.action_space import ActionSpace
+from lerobot_bgr.algorithm import BGRController
+from lerobot_bgr.closed_loop import ClosedLoopRecovery
+from lerobot_bgr.recovery import RetractRecovery
+from lerobot_bgr.telemetry import StepRecord
+
+SampleFn = Callable[[Tensor, Tensor], Tensor]  # (env_ids [n], counts [n]) -> raw chunks [sum(counts), H, A]
+
+
+@dataclass
+class StepOutput:
+    """What one step decided, for every env of the batch (rows of ``candidates`` are grouped per env in the
+    order of ``sampled.nonzero()``, ``counts`` rows each)."""
+
+    actions: Tensor  # [E, A] raw actions to execute now
+    triggered: Tensor  # [E] bool: the monitor fired at this step
+    recovering: Tensor  # [E] bool: this step's action is a recovery action
+    sampled: Tensor  # [E] bool: a chunk was sampled at this step
+    counts: Tensor  # [sum(sampled)] chunks sampled per sampling env
+    candidates: Tensor | None  # [sum(counts), H, A] the sampled raw chunks
+    points: Tensor | None  # [sum(counts), H, P] where each candidate takes the robot (state units)
+    chosen: Tensor  # [E] index of the executed candidate, -1 where none was sampled
+    records: list[StepRecord]
+
+
+class BGRStepLoop:
+    """Queues, cursors and the recovery hand-over around a :class:`BGRController` (see the module docstring)."""
+
+    def __init__(
+        self,
+        controller: BGRController,
+        space: ActionSpace,
+        *,
+        chunk_size: int,
+        num_samples: int,
+        skew_scale: Sequence[float] | Tensor | None = None,
+    ) -> None:
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        if num_samples < 1:
+            raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+        rec = controller.recovery
+        if rec is not None and not isinstance(rec, (ClosedLoopRecovery, RetractRecovery)):
+            raise TypeError(f"unsupported recovery {type(rec).__name__}")
+        if isinstance(rec, RetractRecovery) and space.kind != "absolute_ee":
+            raise ValueError(
+                f"the open-loop retract commands absolute end-effector targets; {space.kind} actions need the "
+                f"closed-loop recovery"
+            )
+        scale = torch.ones(space.position_dim) if skew_scale is None else torch.as_tensor(skew_scale).float()
+        if scale.shape != (space.position_dim,) or not (scale > 0).all():
+            raise ValueError(f"skew scale must hold {space.position_dim} numbers > 0, got {scale.tolist()}")
+        n = controller.num_envs
+        self.controller, self.space, self.skew_scale = controller, space, scale
+        self.chunk_size, self.num_samples = chunk_size, num_samples
+        self.queue = torch.zeros(n, chunk_size, space.action_dim)
+        self.cursor = torch.full((n,), chunk_size, dtype=torch.long)  # == chunk_size: empty
+        self.last_action: Tensor | None = None
+        # envs whose observation history must restart (they recovered): the caller's business, set here
+        self.fresh = torch.ones(n, dtype=torch.bool)
+
+    @property
+    def num_envs(self) -> int:
+        return self.controller.num_envs
+
+    @property
+    def recovery(self):
+        return self.controller.recovery
+
+    def reset(self, env_ids=None) -> None:
+        """A new episode for the listed envs (all by default)."""
+        ids = torch.arange(self.num_envs) if env_ids is None else torch.as_tensor(env_ids).long().flatten()
+        self.controller.reset(ids)
+        self.cursor[ids] = self.chunk_size
+        self.fresh[ids] = True
+        if self.last_action is not None:
+            self.last_action[ids] = 0
+
+    def _recovery_start_inputs(self, state: Tensor) -> tuple:
+        sp, last = self.space, self.last_action
+        if isinstance(self.recovery, ClosedLoopRecovery):
+            return (state, last)
+        rot = None
+        if sp.rotation is not None:
+            rot = sp.observed_rotation(state)
+            if rot is None:
+                rot = last[:, sp.rotation[0] : sp.rotation[1]] if last is not None else torch.zeros(len(state), 3)
+        return (sp.observed_position(state), rot, sp.gripper_closed(last))
+
+    def step(self, state: Tensor, value_probs: Tensor | None, sample: SampleFn) -> StepOutput:
+        """One control step for every env: ``state`` ``[E, S]`` observed, ``value_probs`` ``[E, B]`` (or None
+        when the controller needs no values)."""
+        ctrl, sp, n = self.controller, self.space, self.num_envs
+        state = torch.as_tensor(state).float()
+        if state.shape[0] != n:
+            raise ValueError(f"state holds {state.shape[0]} envs, the loop was built for {n}")
+        observed = sp.observed_position(state)
+        recovery = self.recovery
+        closed_loop = isinstance(recovery, ClosedLoopRecovery)
+        if closed_loop:
+            recovery.track(state[~recovery.active], (~recovery.active).nonzero().flatten())
+
+        # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
+        triggered = ctrl.observe(value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state))
+        self.cursor[triggered] = self.chunk_size
+        actions = torch.empty(n, sp.action_dim)
+        recovering = ctrl.recovering.clone()
+        outcomes = [""] * n
+        if recovering.any():
+            ids = recovering.nonzero().flatten()
+            actions[ids] = recovery.next_action(ids, state[ids]) if closed_loop else recovery.next_action(ids)
+            self.fresh[ids] = True  # the base resumes from a fresh observation history
+            if closed_loop:
+                for e in ids[~recovery.active[ids]].tolist():
+                    outcomes[e] = recovery.outcomes[e] or ""
+
+        # Lines 3-4: a chunk for every env whose queue ran out, in one batched call.
+        chosen = torch.full((n,), -1, dtype=torch.long)
+        clearance = torch.full((n,), float("nan"))
+        need = ~recovering & (self.cursor >= self.chunk_size)
+        counts = torch.zeros(0, dtype=torch.long)
+        chunks = points = None
+        if need.any():
+            ids = need.nonzero().flatten()
+            counts = ctrl.num_samples_for(ids, self.num_samples)
+            chunks = sample(ids, counts).float()
+            if chunks.shape[1:] != (self.chunk_size, sp.action_dim):
+                raise ValueError(
+                    f"sample returned chunks of shape {tuple(chunks.shape[1:])}, expected "
+                    f"({self.chunk_size}, {sp.action_dim})"
+                )
+            points = sp.chunk_points(chunks, torch.repeat_interleave(observed[ids], counts, dim=0))
+            start = torch.cumsum(counts, 0) - counts
+            pick = start.clone()
+            skewed = counts > 1
+            if skewed.any():
+                rows = (start[skewed].unsqueeze(1) + torch.arange(self.num_samples)).flatten()
+                cands = points[rows].reshape(int(skewed.sum()), self.num_samples, self.chunk_size, -1)
+                idx, clear = ctrl.choose(ids[skewed], cands / self.skew_scale)
+                pick[skewed] = start[skewed] + idx
+                chosen[ids[skewed]] = idx
+                clearance[ids[skewed]] = clear
+            chosen[ids[~skewed]] = 0
+            self.queue[ids] = chunks[pick]
+            self.cursor[ids] = 0
+        acting = ~recovering
+        if acting.any():
+            ids = acting.nonzero().flatten()
+            actions[ids] = self.queue[ids, self.cursor[ids]]
+            self.cursor[ids] += 1
+        if not torch.isfinite(actions).all():
+            bad = (~torch.isfinite(actions).all(-1)).nonzero().flatten().tolist()
+            source = "recovery" if recovering[bad].all() else "base policy"
+            raise ValueError(f"the {source} produced a non-finite action for env {bad}")
+        self.last_action = actions.clone()
+        records = ctrl.records(chosen, clearance, triggered, outcomes)
+        return StepOutput(actions, triggered, recovering, need, counts, chunks, points, chosen, records)

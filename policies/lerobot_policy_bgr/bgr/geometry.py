@@ -1,0 +1,265 @@
+"""The nested parts of ``BGRConfig`` that describe the robot: action space, recovery, skew.
+
+Each part mirrors a core type (:class:`lerobot_bgr.action_space.ActionSpace`,
+:class:`lerobot_bgr.closed_loop.ClosedLoopRecovery` / :class:`lerobot_bgr.recovery.RetractRecovery`, the skew
+scale of :class:`lerobot_bgr.step_loop.BGRStepLoop`), checks itself in ``validate()`` (called when the policy
+is built, so the message reaches the CLI user; draccus hides errors raised while it parses) and builds its
+core object once the action and state sizes are known.
+
+Fields left at ``None`` are derived, so that the common conventions need no flags:
+
+* position dims: the first ``min(3, A)`` action dims for end-effector kinds (2-D planar, 3-D), every action
+  dim but the gripper for ``joint_position``; the state's position dims are the same indices;
+* rotation: ``(3, 6)`` for 7-D ``absolute_ee`` actions (``[xyz, axis-angle, gripper]``); the state's
+  rotation: the same slice when the state starts with the same layout;
+* gripper: the last dim of 4-D (``[xyz, gripper]``) and 7-D end-effector actions; opened by -1 for
+  ``absolute_ee`` (robosuite's convention) and +1 for ``delta_ee`` (SO-101's ``grasp``, Fetch);
+* lift axis: the third position dim (z) when there are three;
+* home: the demos' mean start state (recorded by a value head trained by this plugin), else where the
+  episode began.
+
+Write ``-1`` (indices) or ``[]`` (spans) to say "none" where a derived default would pick one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_bgr.action_space import ACTION_SPACES, ActionSpace
+
+RECOVERY_MODES = ("closed_loop", "open_loop")
+# Closed-loop bounds per unit: metres for end-effector kinds, radians for joints.
+_CLOSED_LOOP_DEFAULTS = {
+    "ee": {"max_step": 0.02, "tolerance": 0.01, "max_tracking_error": 0.05},
+    "joint": {"max_step": 0.05, "tolerance": 0.03, "max_tracking_error": 0.25},
+}
+
+
+@dataclass
+class ActionSpaceConfig:
+    """How the base policy's actions relate to the robot (see the module docstring for derived defaults)."""
+
+    type: str = "absolute_ee"  # absolute_ee | delta_ee | joint_position
+    position_dims: tuple[int, ...] | None = None  # action dims: EE position targets / EE deltas / joint targets
+    state_key: str = OBS_STATE  # observation holding the observed counterpart
+    state_position_dims: tuple[int, ...] | None = None  # its dims, in the order of position_dims
+    rotation_dims: tuple[int, ...] | None = None  # absolute_ee: axis-angle target slice (lo, hi); [] = none
+    state_rotation_dims: tuple[int, ...] | None = None  # observed orientation slice; [] = use the last command
+    gripper_index: int | None = None  # action dim of the gripper; -1 = none
+    gripper_open: float | None = None  # the command that opens it
+    lift_axis: int | None = None  # index within position_dims that is "up" (EE kinds); -1 = none
+    delta_scale: float = 1.0  # delta_ee: position units (m) per action unit
+    # at build time, compare the demos' action and state ranges (the base's statistics) and refuse a
+    # declaration they contradict (e.g. delta actions declared absolute); false turns the check off
+    check_ranges: bool = True
+
+    def validate(self) -> None:
+        if self.type not in ACTION_SPACES:
+            raise ValueError(f"--policy.action_space.type must be one of {ACTION_SPACES}, got {self.type!r}")
+        for name in ("rotation_dims", "state_rotation_dims"):
+            span = getattr(self, name)
+            if span is not None and len(span) not in (0, 2):
+                raise ValueError(f"--policy.action_space.{name} must be [lo, hi] or [], got {list(span)}")
+        if not self.delta_scale > 0:
+            raise ValueError(f"--policy.action_space.delta_scale must be > 0, got {self.delta_scale}")
+        if self.type != "delta_ee" and self.delta_scale != 1.0:
+            raise ValueError(f"--policy.action_space.delta_scale is only for delta_ee actions, not {self.type}")
+
+    def build(self, action_dim: int, state_dim: int) -> ActionSpace:
+        """The core action space for ``action_dim``-D actions and a ``state_dim``-D ``state_key``."""
+        self.validate()
+        ee = self.type != "joint_position"
+        gripper = self.gripper_index
+        if gripper is None:
+            gripper = action_dim - 1 if ee and action_dim in (4, 7) else -1
+        position = self.position_dims
+        if position is None:
+            position = tuple(range(min(3, action_dim))) if ee else tuple(d for d in range(action_dim) if d != gripper)
+        position = tuple(position)
+        state_position = tuple(position if self.state_position_dims is None else self.state_position_dims)
+        rotation = self.rotation_dims
+        if rotation is None:
+            rotation = (3, 6) if self.type == "absolute_ee" and action_dim == 7 else ()
+        state_rotation = self.state_rotation_dims
+        if state_rotation is None:
+            same_layout = state_position == position and len(rotation) == 2 and state_dim >= rotation[1]
+            state_rotation = rotation if same_layout else ()
+        lift = self.lift_axis
+        if lift is None:
+            lift = 2 if ee and len(position) == 3 else -1
+        gripper_open = self.gripper_open
+        if gripper_open is None:
+            gripper_open = 1.0 if self.type == "delta_ee" else -1.0
+        try:
+            return ActionSpace(
+                self.type,
+                action_dim=action_dim,
+                state_dim=state_dim,
+                position=position,
+                state_position=state_position,
+                rotation=tuple(rotation) or None,
+                state_rotation=tuple(state_rotation) or None,
+                gripper=None if gripper < 0 else gripper,
+                gripper_open=float(gripper_open),
+                lift_axis=None if lift < 0 else lift,
+                delta_scale=self.delta_scale,
+            )
+        except ValueError as e:
+            raise ValueError(
+                f"--policy.action_space ({self.type}) does not fit {action_dim}-D actions and the {state_dim}-D "
+                f"{self.state_key}: {e}"
+            ) from e
+
+
+def check_ranges(space: ActionSpace, action_stats: dict, state_stats: dict, state_key: str) -> None:
+    """Refuse an action space that the demos contradict: absolute targets (end-effector or joint) must span
+    roughly the range the robot was observed in (within a factor 4, centred inside it), and the scaled
+    deltas of ``delta_ee`` must be small steps (each at most a quarter of the observed range), per dim."""
+    if not {"min", "max"} <= set(action_stats) or not {"min", "max"} <= set(state_stats):
+        return
+    import torch
+
+    amin, amax = (torch.as_tensor(action_stats[k]).float()[list(space.position)] for k in ("min", "max"))
+    smin, smax = (torch.as_tensor(state_stats[k]).float()[list(space.state_position)] for k in ("min", "max"))
+    s_width = (smax - smin).clamp_min(1e-6)
+    for i, (a, s) in enumerate(zip(space.position, space.state_position, strict=True)):
+        a_lo, a_hi, s_lo, s_hi, w = float(amin[i]), float(amax[i]), float(smin[i]), float(smax[i]), float(s_width[i])
+        if space.is_delta:
+            step = space.delta_scale * max(abs(a_lo), abs(a_hi))
+            if step > w / 4 and w > 1e-6:
+                raise ValueError(
+                    f"action dim {a} moves up to {step:.3g} per step as delta_ee (delta_scale {space.delta_scale}), "
+                    f"more than a quarter of the {w:.3g} range observed in {state_key}[{s}]: are these absolute "
+                    f"targets (--policy.action_space.type=absolute_ee), or is delta_scale wrong? "
+                    f"(--policy.action_space.check_ranges=false skips this check)"
+                )
+            continue
+        centre, a_width = (a_lo + a_hi) / 2, a_hi - a_lo
+        if not (s_lo - w / 2 <= centre <= s_hi + w / 2) or not (w / 4 <= a_width <= 4 * w):
+            raise ValueError(
+                f"action dim {a} spans [{a_lo:.3g}, {a_hi:.3g}] in the demos but {state_key}[{s}] was observed in "
+                f"[{s_lo:.3g}, {s_hi:.3g}]: these do not look like {space.kind} targets of that state dim. Deltas? "
+                f"(--policy.action_space.type=delta_ee) Other state dims? (--policy.action_space.state_position_dims) "
+                f"(--policy.action_space.check_ranges=false skips this check)"
+            )
+
+
+@dataclass
+class RecoveryConfig:
+    """How the robot is driven home after a trigger (closed loop by default; see lerobot_bgr.closed_loop)."""
+
+    mode: str = "closed_loop"  # or "open_loop": the fixed retract plan of earlier versions (absolute_ee only)
+    home_position: tuple[float, ...] | None = None  # state units; None: the demos' mean start state
+    home_rotation: tuple[float, ...] | None = None  # axis-angle (absolute_ee with rotation); None: keep it
+    lift_height: float = 0.10  # retreat along the lift axis before going home (EE kinds with a lift axis)
+    open_steps: int = 5  # steps holding still while the gripper opens (only if it was commanded closed)
+    settle_steps: int = 5  # steps holding the home pose once reached
+    # closed loop (None: 0.02 / 0.01 / 0.05 m for end-effector kinds, 0.05 / 0.03 / 0.25 rad for joints)
+    max_step: float | None = None  # largest commanded move per step
+    tolerance: float | None = None  # home is reached within this distance
+    max_tracking_error: float | None = None  # the robot is "not following" beyond this lag ...
+    tracking_patience: int = 5  # ... for this many steps in a row: abort (outcome "blocked")
+    max_steps: int = 100  # give up after this many steps (outcome "budget")
+    # open loop
+    lift_steps: int = 15
+    home_steps: int = 20
+
+    def validate(self) -> None:
+        if self.mode not in RECOVERY_MODES:
+            raise ValueError(f"--policy.recovery.mode must be one of {RECOVERY_MODES}, got {self.mode!r}")
+        for name in ("lift_height", "open_steps", "settle_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"--policy.recovery.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("max_step", "tolerance", "max_tracking_error"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"--policy.recovery.{name} must be > 0, got {v}")
+        for name in ("tracking_patience", "max_steps", "lift_steps", "home_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--policy.recovery.{name} must be >= 1, got {getattr(self, name)}")
+        if self.home_rotation is not None and len(self.home_rotation) != 3:
+            raise ValueError(f"--policy.recovery.home_rotation must have 3 values, got {list(self.home_rotation)}")
+
+    def closed_loop_bounds(self, space: ActionSpace) -> dict[str, float]:
+        unit = _CLOSED_LOOP_DEFAULTS["joint" if space.kind == "joint_position" else "ee"]
+        return {k: unit[k] if getattr(self, k) is None else float(getattr(self, k)) for k in unit}
+
+
+@dataclass
+class SkewConfig:
+    """How Eq. (skew) measures distance between a candidate's points and remembered failure states."""
+
+    # per position dim, distances are divided by this; None: 1 for end-effector kinds, and for joints the
+    # range (max - min) of each joint over the base policy's training data (joints differ in reach)
+    scale: tuple[float, ...] | None = None
+
+    def validate(self) -> None:
+        if self.scale is not None and not all(s > 0 for s in self.scale):
+            raise ValueError(f"--policy.skew.scale must hold numbers > 0, got {list(self.scale)}")
+
+
+# Flat fields of config version 1 and where they live now.
+_V1_ACTION_SPACE = {
+    "skew_action_dims": "position_dims",
+    "avoid_state_key": "state_key",
+    "avoid_state_dims": "state_position_dims",
+    "action_rotation_dims": "rotation_dims",
+    "gripper_index": "gripper_index",
+    "gripper_open": "gripper_open",
+    "lift_axis": "lift_axis",
+}
+_V1_RECOVERY = {
+    "lift_height": "lift_height",
+    "home_position": "home_position",
+    "home_rotation": "home_rotation",
+    "recovery_open_steps": "open_steps",
+    "recovery_lift_steps": "lift_steps",
+    "recovery_home_steps": "home_steps",
+    "recovery_settle_steps": "settle_steps",
+}
+V1_FIELDS: tuple[str, ...] = (*_V1_ACTION_SPACE, *_V1_RECOVERY, "eef_pos_state_dims", "action_position_dims")
+
+
+def migrate_v1(v1: dict, space: ActionSpaceConfig, recovery: RecoveryConfig) -> None:
+    """Apply version-1 (flat) geometry fields to the nested parts, in place.
+
+    A version-1 checkpoint saved every field, so ``skew_action_dims`` set means "a whole version-1 config":
+    it gets the behaviour it was saved with (absolute end-effector actions, the open-loop retract, rotation
+    from the last command; its ``None`` meant "none"), except where a nested field was set explicitly (it
+    is no longer at its default, e.g. a CLI override on ``--policy.path``). Otherwise only the given
+    (non-None) fields are moved, e.g. an old command line's ``--policy.home_position``.
+    """
+    whole = v1.get("skew_action_dims") is not None
+    given = {k: v for k, v in v1.items() if v is not None}
+    if whole:
+        skew = tuple(v1["skew_action_dims"])
+        avoid = tuple(v1.get("avoid_state_dims") or skew)
+        eef = tuple(v1.get("eef_pos_state_dims") or avoid)
+        lo, hi = v1.get("action_position_dims") or (skew[0], skew[-1] + 1)
+        if eef != avoid or skew != tuple(range(lo, hi)):
+            raise ValueError(
+                f"this version-1 bgr config skews on action dims {skew} / state dims {avoid} but recovers on "
+                f"action dims {(lo, hi)} / state dims {eef}; version 2 uses one set for both: set "
+                f"--policy.action_space explicitly"
+            )
+        space.type = "absolute_ee"
+        if recovery.mode == RecoveryConfig.mode:
+            recovery.mode = "open_loop"
+        if space.state_rotation_dims is None:
+            space.state_rotation_dims = ()
+        for key, none in (("action_rotation_dims", ()), ("gripper_index", -1), ("lift_axis", -1)):
+            given.setdefault(key, none)
+    # a nested field that is no longer at its default was set explicitly (e.g. a CLI override): it wins
+    for part, names in ((space, _V1_ACTION_SPACE), (recovery, _V1_RECOVERY)):
+        default = type(part)()
+        for old, new in names.items():
+            if old in given and getattr(part, new) == getattr(default, new):
+                value = given[old]
+                setattr(part, new, tuple(value) if isinstance(value, list | tuple) else value)
+    if not whole and {"eef_pos_state_dims", "action_position_dims"} & set(given):
+        raise ValueError(
+            "--policy.eef_pos_state_dims / --policy.action_position_dims are version-1 flags: use "
+            "--policy.action_space.state_position_dims / position_dims"
+        )

@@ -1,0 +1,110 @@
+"""Action spaces: where a candidate chunk takes the robot (brute-force references) and skew on those points."""
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lerobot_bgr.action_space import ActionSpace
+from lerobot_bgr.algorithm import BGRController
+from lerobot_bgr.closed_loop import ClosedLoopRecovery
+from lerobot_bgr.step_loop import BGRStepLoop
+
+
+def ee(kind="absolute_ee", **kw):
+    defaults = dict(action_dim=4, state_dim=5, position=(0, 1, 2), state_position=(2, 3, 4), gripper=3, lift_axis=2)
+    return ActionSpace(kind, **(defaults | kw))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(1, 6), st.floats(0.01, 2.0), st.lists(st.floats(-1, 1), min_size=3, max_size=3), st.integers(0, 10**6)
+)
+def test_delta_chunk_points_integrate_from_the_observed_position(horizon, scale, start, seed):
+    gen = torch.Generator().manual_seed(seed)
+    space = ee("delta_ee", delta_scale=scale)
+    chunks = torch.randn(2, horizon, 4, generator=gen)
+    observed = torch.tensor(start).expand(2, 3)
+    points = space.chunk_points(chunks, observed)
+    for i in range(2):  # brute force: one step at a time
+        pos = observed[i].clone()
+        for t in range(horizon):
+            pos = pos + scale * chunks[i, t, :3]
+            torch.testing.assert_close(points[i, t], pos, atol=1e-5, rtol=1e-5)
+
+
+def test_absolute_and_joint_points_are_the_targets_themselves():
+    chunks = torch.arange(24.0).reshape(1, 2, 3, 4)
+    torch.testing.assert_close(ee().chunk_points(chunks, torch.zeros(1, 2, 3)), chunks[..., :3])
+    joint = ActionSpace("joint_position", action_dim=4, state_dim=4, position=(0, 1, 2), state_position=(0, 1, 2))
+    torch.testing.assert_close(joint.chunk_points(chunks, torch.zeros(1, 2, 3)), chunks[..., :3])
+
+
+def test_commands_reach_a_target_in_each_convention():
+    observed, target, hold = torch.tensor([[0.1, 0.2, 0.3]]), torch.tensor([[0.2, 0.2, 0.5]]), torch.full((1, 4), 7.0)
+    absolute = ee().command(target, observed, hold, gripper=-1.0)
+    torch.testing.assert_close(absolute, torch.tensor([[0.2, 0.2, 0.5, -1.0]]))
+    delta = ee("delta_ee", delta_scale=0.05).command(target, observed, hold, gripper=1.0)
+    torch.testing.assert_close(delta, torch.tensor([[2.0, 0.0, 4.0, 1.0]]))  # 0.1 m / 0.05 m per unit; 0 elsewhere
+
+
+def test_bad_combinations_name_the_problem():
+    with pytest.raises(ValueError, match="same length"):
+        ee(state_position=(0, 1))
+    with pytest.raises(ValueError, match="out of range for the 5-D state"):
+        ee(state_position=(3, 4, 5))
+    with pytest.raises(ValueError, match="only supported for absolute_ee"):
+        ee("delta_ee", action_dim=7, rotation=(3, 6), gripper=6)
+    with pytest.raises(ValueError, match="no lift axis"):
+        ActionSpace(
+            "joint_position", action_dim=3, state_dim=3, position=(0, 1, 2), state_position=(0, 1, 2), lift_axis=0
+        )
+    with pytest.raises(ValueError, match="gripper index 2 is also a position"):
+        ee(gripper=2)
+    with pytest.raises(ValueError, match="must be one of"):
+        ee("velocity")
+
+
+def _loop(space, scale=None, num_samples=4):
+    rec = ClosedLoopRecovery(1, space, home_position=torch.zeros(space.position_dim), lift_height=0.0, open_steps=0)
+    ctrl = BGRController.from_mode(
+        "bgr", 1, avoid_dim=space.position_dim, recovery=rec, monitor_kwargs={"expected_progress_per_step": 0.01}
+    )
+    return BGRStepLoop(ctrl, space, chunk_size=3, num_samples=num_samples, skew_scale=scale)
+
+
+def test_skew_ranks_delta_candidates_by_where_they_take_the_robot():
+    """Read as positions, a chunk of +0.5 deltas lies on the failure point and a chunk of zeros far from it;
+    integrated from where the robot is, the zeros stay at the failure and the +0.5 steps leave it."""
+    failure, observed = torch.tensor([[0.5, 0.0, 0.0]]), torch.tensor([[0.45, 0.0, 0.0]])
+    gen = torch.Generator().manual_seed(0)
+    cands = 0.01 * torch.randn(4, 3, 3, generator=gen)
+    cands[0], cands[2] = 0.0, torch.tensor([0.5, 0.0, 0.0])
+    chosen = {}
+    for kind in ("delta_ee", "absolute_ee"):
+        loop = _loop(ee(kind, action_dim=3, state_dim=3, state_position=(0, 1, 2), gripper=None))
+        loop.controller.memory.add(torch.tensor([0]), failure)
+        out = loop.step(observed, torch.full((1, 50), 1 / 50), lambda ids, counts: cands)
+        chosen[kind] = int(out.chosen[0])
+    brute = []
+    for c in cands:  # brute force: integrate the deltas step by step, min squared distance to the failure
+        pos, best = observed[0].clone(), float("inf")
+        for t in range(3):
+            pos = pos + c[t]
+            best = min(best, float(((pos - failure[0]) ** 2).sum()))
+        brute.append(best)
+    assert chosen["delta_ee"] == max(range(4), key=brute.__getitem__) == 2
+    assert chosen["absolute_ee"] != 2  # the raw values would have sent it back to the failure
+
+
+def test_joint_skew_divides_each_joint_by_its_scale():
+    """Joint 0 moves 1 rad over its range of 2, joint 1 moves 0.5 rad over a range of 0.1: joint 1 decides."""
+    space = ActionSpace("joint_position", action_dim=2, state_dim=2, position=(0, 1), state_position=(0, 1))
+    cands = torch.stack([torch.tensor([[1.0, 0.0]] * 3), torch.tensor([[0.0, 0.5]] * 3)])
+    picks = {}
+    for scale in (None, (2.0, 0.1)):
+        loop = _loop(space, scale, num_samples=2)
+        point = torch.zeros(1, 2) / (1 if scale is None else torch.tensor(scale))
+        loop.controller.memory.add(torch.tensor([0]), point)
+        picks[scale] = int(loop.step(torch.zeros(1, 2), torch.full((1, 50), 0.02), lambda i, c: cands).chosen[0])
+    assert picks == {None: 0, (2.0, 0.1): 1}
