@@ -51,11 +51,11 @@ def point_value_config() -> BGRValueConfig:
     return BGRValueConfig(device="cpu", value_inputs="state", hidden_dims=(128, 128), dropout=0.0)
 
 
-def _train(policy, pre, root: Path, steps: int, batch_size: int, lr: float, seed: int) -> None:
+def _train(policy, pre, root: Path, steps: int, batch_size: int, lr: float, seed: int, repo: str) -> None:
     if steps <= 0:
         return
     ds = LeRobotDataset(
-        REPO, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(REPO, root=root).meta)
+        repo, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(repo, root=root).meta)
     )
     items = [ds[i] for i in range(len(ds))]  # state-only data: keep it in memory for speed
     rng = random.Random(seed)
@@ -71,14 +71,14 @@ def _train(policy, pre, root: Path, steps: int, batch_size: int, lr: float, seed
 
 
 def make_checkpoint(
-    cfg, root: Path, out: Path, steps: int = 0, batch_size: int = 64, lr: float = 1e-3, seed: int = 0
+    cfg, root: Path, out: Path, steps: int = 0, batch_size: int = 64, lr: float = 1e-3, seed: int = 0, repo: str = REPO
 ) -> Path:
     """A lerobot-train-like pretrained_model dir (config, weights, processors) for ``cfg`` on the demos."""
     torch.manual_seed(seed)
-    meta = LeRobotDataset(REPO, root=root).meta
+    meta = LeRobotDataset(repo, root=root).meta
     policy = make_policy(cfg, ds_meta=meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
-    _train(policy, pre, root, steps, batch_size, lr, seed)
+    _train(policy, pre, root, steps, batch_size, lr, seed, repo)
     out.mkdir(parents=True, exist_ok=True)
     policy.save_pretrained(out)
     pre.save_pretrained(out)

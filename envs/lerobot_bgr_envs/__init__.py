@@ -21,11 +21,14 @@ logging.getLogger("robosuite_logs").addFilter(lambda record: not str(record.msg)
 POINT_ID = "lerobot_bgr_envs/PointGoals-v0"
 CADDY_ID = "lerobot_bgr_envs/CaddyGrasp-v0"
 OBJECTLIFT_ID = "lerobot_bgr_envs/SimObjectLift-v0"
+SO101_ID = "lerobot_bgr_envs/SO101PickPlace-v0"
 
 for _id, _entry, _steps in (
     (POINT_ID, "lerobot_bgr_envs.point:PointGoalsEnv", 150),
     (CADDY_ID, "lerobot_bgr_envs.caddy:CaddyGraspEnv", 600),  # paper horizon
     (OBJECTLIFT_ID, "lerobot_bgr_envs.objectlift:SimObjectLiftEnv", 400),  # paper horizon
+    # the scripted expert takes 45-65 steps at 10 Hz; room for three retries
+    (SO101_ID, "lerobot_bgr_envs.so101:SO101PickPlaceEnv", 200),
 ):
     if _id not in registry:
         register(id=_id, entry_point=_entry, max_episode_steps=_steps)

@@ -27,6 +27,8 @@ EXPERTS = {
     # robosuite experts take 60-120 steps; slower demos (stalls, slips) are rejected as the paper does
     "bgr_caddy": ("lerobot_bgr_envs.caddy:make_env", "lerobot_bgr_envs.experts:CaddyExpert", 250, 160),
     "bgr_objectlift": ("lerobot_bgr_envs.objectlift:make_env", "lerobot_bgr_envs.experts:ObjectLiftExpert", 250, 130),
+    # the peer's PickPlaceController with a straight or arc carry: 45-65 steps
+    "bgr_so101": ("lerobot_bgr_envs.so101:make_env", "lerobot_bgr_envs.so101:SO101Expert", 150, 100),
 }
 
 

@@ -65,7 +65,7 @@ def record_demos(
     repo_id: str,
     seeds: Iterable[int],
     *,
-    fps: int = 20,
+    fps: int | None = None,
     max_steps: int = 400,
     max_length: int | None = None,
     use_videos: bool = True,
@@ -75,10 +75,12 @@ def record_demos(
 ) -> tuple[LeRobotDataset, dict]:
     """One episode per seed; episodes that fail or take longer than ``max_length`` are rejected.
 
-    Returns the finalised dataset and ``{"kept": [...seeds], "rejected": [...seeds]}``. ``close_env=False`` leaves
+    ``fps`` defaults to the env's control rate (``metadata["render_fps"]``). Returns the finalised dataset and
+    ``{"kept": [...seeds], "rejected": [...seeds]}``. ``close_env=False`` leaves
     the env open for the caller to reuse (building a robosuite env costs seconds).
     """
     env = make_env()
+    fps = fps or int(env.metadata.get("render_fps", 20))  # the env's control rate
     features = dataset_features(env.observation_space, env.action_space.shape[0], use_videos)
     ds = LeRobotDataset.create(
         repo_id, fps=fps, features=features, root=root, use_videos=use_videos, video_backend=video_backend()
