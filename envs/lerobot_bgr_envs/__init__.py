@@ -22,6 +22,7 @@ POINT_ID = "lerobot_bgr_envs/PointGoals-v0"
 CADDY_ID = "lerobot_bgr_envs/CaddyGrasp-v0"
 OBJECTLIFT_ID = "lerobot_bgr_envs/SimObjectLift-v0"
 SO101_ID = "lerobot_bgr_envs/SO101PickPlace-v0"
+FETCH_ID = "lerobot_bgr_envs/FetchPickPlace-v0"
 
 for _id, _entry, _steps in (
     (POINT_ID, "lerobot_bgr_envs.point:PointGoalsEnv", 150),
@@ -29,6 +30,8 @@ for _id, _entry, _steps in (
     (OBJECTLIFT_ID, "lerobot_bgr_envs.objectlift:SimObjectLiftEnv", 400),  # paper horizon
     # the scripted expert takes 45-65 steps at 10 Hz; room for three retries
     (SO101_ID, "lerobot_bgr_envs.so101:SO101PickPlaceEnv", 200),
+    # the scripted expert takes 20-40 steps at 25 Hz; the peer's own limit (50) leaves no room for retries
+    (FETCH_ID, "lerobot_bgr_envs.fetch:FetchPickPlaceEnv", 200),
 ):
     if _id not in registry:
         register(id=_id, entry_point=_entry, max_episode_steps=_steps)

@@ -29,6 +29,8 @@ EXPERTS = {
     "bgr_objectlift": ("lerobot_bgr_envs.objectlift:make_env", "lerobot_bgr_envs.experts:ObjectLiftExpert", 250, 130),
     # the peer's PickPlaceController with a straight or arc carry: 45-65 steps
     "bgr_so101": ("lerobot_bgr_envs.so101:make_env", "lerobot_bgr_envs.so101:SO101Expert", 150, 100),
+    # our scripted Fetch expert, straight or arc carry: 20-40 steps
+    "bgr_fetch": ("lerobot_bgr_envs.fetch:make_env", "lerobot_bgr_envs.fetch:FetchExpert", 150, 80),
 }
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from gymnasium import spaces
 
 TASKS = ("train", "test")
+ENV_STATE_DIM = 6  # block position, goal position
 MAX_DELTA = 0.025  # metres per step (the peer's DEFAULT_ACTION_SCALE at full command)
 # the wall: halfway from block to goal, across the carry line; 1 cm thick, 8 cm wide, up to 12 cm above the
 # block's resting height (the peer's expert carries the block ~6 cm up). Block and goal are drawn at least
@@ -54,7 +55,6 @@ class SO101PickPlaceEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     TASKS = TASKS
-    ENV_STATE_DIM = 6
 
     def __init__(self, task: str = "train", obs_type: str = "state", image_size: int = 84) -> None:
         if task not in TASKS:
@@ -72,7 +72,7 @@ class SO101PickPlaceEnv(gym.Env):
         self.observation_space = spaces.Dict(
             {
                 "agent_pos": spaces.Box(-np.inf, np.inf, (17,), np.float32),
-                "environment_state": spaces.Box(-np.inf, np.inf, (self.ENV_STATE_DIM,), np.float32),
+                "environment_state": spaces.Box(-np.inf, np.inf, (ENV_STATE_DIM,), np.float32),
             }
         )
 
