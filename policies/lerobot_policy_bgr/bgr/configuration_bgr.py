@@ -17,6 +17,7 @@ from lerobot_bgr.algorithm import MODES
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
 from lerobot_policy_bgr.bgr.geometry import V1_FIELDS, ActionSpaceConfig, RecoveryConfig, SkewConfig, migrate_v1
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+from lerobot_policy_bgr.checkpoint_safety import is_local
 
 CONFIG_VERSION = 2  # 1: flat geometry fields (still read, see geometry.migrate_v1)
 
@@ -36,12 +37,6 @@ def _load_sub_config(path: str, expected: str, role: str) -> PreTrainedConfig:
     if cfg.type != expected:
         raise ValueError(f"{role} checkpoint {path} is a {cfg.type!r} policy; bgr needs a {expected!r} one")
     return cfg
-
-
-def is_local(path: str) -> bool:
-    """A hub id is ``owner/name``; anything else (or anything that exists on disk) is a local path."""
-    p = Path(path)
-    return p.exists() or p.is_absolute() or path.startswith(".") or path.count("/") != 1
 
 
 @PreTrainedConfig.register_subclass("bgr")

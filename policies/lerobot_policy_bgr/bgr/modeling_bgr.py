@@ -17,7 +17,8 @@ from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
-from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, is_local, make_sub_policies
+from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
+from lerobot_policy_bgr.checkpoint_safety import allowed_roots, check_checkpoint, local_checkpoint
 
 
 class _RolloutState:
@@ -377,18 +378,16 @@ class BGRPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config: BGRConfig | None = None, **kwargs) -> "BGRPolicy":
-        path = str(pretrained_name_or_path)
-        if not is_local(path):
-            from huggingface_hub import snapshot_download
-
-            path = snapshot_download(
-                path, revision=kwargs.pop("revision", None), allow_patterns=["*.json", "*.safetensors"]
-            )
+        path = local_checkpoint(str(pretrained_name_or_path), kwargs.pop("revision", None))
         if not os.path.isdir(path):
             raise FileNotFoundError(f"bgr checkpoint {path} does not exist")
         for sub in ("base", "value"):
             if not (Path(path) / sub).is_dir():
                 raise FileNotFoundError(f"bgr checkpoint {path} has no {sub}/ sub-checkpoint")
+        roots = allowed_roots(Path(path))
+        check_checkpoint(path, "bgr", roots)  # its own config and processors; the sub-checkpoints below
+        for sub in ("base", "value"):
+            check_checkpoint(Path(path) / sub, f"bgr {sub}", roots)
         if config is None:
             config = BGRConfig.from_pretrained(path)
         config = dataclasses.replace(

@@ -12,8 +12,8 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import NormalizerProcessorStep, PolicyProcessorPipeline, UnnormalizerProcessorStep
 from lerobot.utils.constants import ACTION
 
-from lerobot_policy_bgr.bgr.configuration_bgr import is_local
 from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
+from lerobot_policy_bgr.checkpoint_safety import check_checkpoint, local_checkpoint
 
 CHECKPOINT_FILES = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
 
@@ -49,8 +49,6 @@ class SubPolicy:
 
 
 def check_checkpoint_files(path: str, role: str) -> None:
-    if not is_local(path):
-        return  # a hub id: huggingface_hub reports what is missing
     p = Path(path)
     if not p.is_dir():
         raise FileNotFoundError(f"{role} checkpoint {p} does not exist")
@@ -63,7 +61,9 @@ def check_checkpoint_files(path: str, role: str) -> None:
 
 
 def load_sub_policy(path: str, config: PreTrainedConfig, policy_cls, role: str, device: str) -> SubPolicy:
+    path = local_checkpoint(path)
     check_checkpoint_files(path, role)
+    check_checkpoint(path, f"{role} sub-policy")  # before anything of it is loaded or built
     policy = policy_cls.from_pretrained(path, config=config)
     pre, post = make_pre_post_processors(
         config, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}

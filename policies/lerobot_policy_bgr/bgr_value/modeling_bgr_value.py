@@ -11,6 +11,7 @@ from torch import Tensor, nn
 
 from lerobot_bgr.progress import bin_centers, progress_to_bin, soft_bin_targets
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+from lerobot_policy_bgr.checkpoint_safety import check_checkpoint, local_checkpoint
 
 
 def _groupnorm_instead_of_batchnorm(module: nn.Module) -> None:
@@ -118,6 +119,14 @@ class BGRValuePolicy(PreTrainedPolicy):
         self.register_buffer("_episode_length", torch.zeros(0, dtype=torch.long), persistent=False)
         if dataset_meta is not None:
             self.set_dataset_meta(dataset_meta)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs) -> "BGRValuePolicy":
+        """LeRobot's loader, after :func:`~lerobot_policy_bgr.checkpoint_safety.check_checkpoint` (a hub id is
+        fetched as JSON and safetensors files first)."""
+        path = local_checkpoint(str(pretrained_name_or_path), kwargs.pop("revision", None))
+        check_checkpoint(path, "bgr_value")
+        return super().from_pretrained(path, config=config, **kwargs)
 
     def set_dataset_meta(self, dataset_meta) -> None:
         """Read episode boundaries (for targets) and record demo-length statistics in the config."""

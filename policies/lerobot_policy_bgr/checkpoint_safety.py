@@ -1,0 +1,166 @@
+"""What loading a checkpoint may do: read JSON and safetensors files inside it, and build processor steps that
+are registered by name. Checked before any weights or processors are loaded.
+
+LeRobot's processor loader (``DataProcessorPipeline.from_pretrained``) resolves a step by its
+``"registry_name"`` or else by ``"class"`` — a dotted import path that it imports and instantiates with the
+saved ``config`` *before* checking that it is a processor step. A checkpoint made of JSON and safetensors
+alone can therefore run code when it is loaded (``{"class": "subprocess.Popen", "config": {"args": [...]}}``).
+:func:`check_checkpoint` refuses, for every checkpoint folder this plugin loads (the ``bgr`` checkpoint, its
+``base/`` and ``value/`` sub-checkpoints, ``bgr_value`` checkpoints, and sub-policies given by path):
+
+* a processor step without a registered ``registry_name`` (LeRobot's steps and those of installed plugins);
+* a ``state_file`` that is not a plain ``.safetensors`` file name next to its JSON;
+* a file that resolves outside the checkpoint (a symbolic link out of it) — except, for a Hugging Face cache
+  snapshot, into that repository's own cache folder (the cache stores every file as a link into ``blobs/``);
+* a safetensors file whose header is malformed, oversized or points past the end of the file (truncated);
+* a JSON file that does not parse.
+
+Each refusal names the file, the step where there is one, and why. What it does not cover: a plain LeRobot
+policy loaded by LeRobot itself (e.g. ``lerobot-eval --policy.path=<diffusion checkpoint>``) goes through
+LeRobot's loader unchecked.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
+MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own reader refuses headers above 100 MB
+
+
+def is_local(path: str) -> bool:
+    """A hub id is ``owner/name``; anything else (or anything that exists on disk) is a local path."""
+    p = Path(path)
+    return p.exists() or p.is_absolute() or path.startswith(".") or path.count("/") != 1
+
+
+def local_checkpoint(path: str, revision: str | None = None) -> str:
+    """A local folder for a checkpoint: the path itself, or a hub id's snapshot of its JSON and safetensors
+    files only (all a checkpoint needs; nothing that could be unpickled)."""
+    if is_local(path):
+        return path
+    from huggingface_hub import snapshot_download
+
+    return snapshot_download(path, revision=revision, allow_patterns=["*.json", "*.safetensors"])
+
+
+class UnsafeCheckpointError(ValueError):
+    """A checkpoint file that loading would have to trust: refused before anything is loaded."""
+
+
+def allowed_roots(directory: Path) -> list[Path]:
+    """Where files of a checkpoint may resolve to: the folder itself, and for a Hugging Face cache snapshot
+    (``.../models--owner--name/snapshots/<rev>/``) that repository's cache folder."""
+    root = Path(directory).resolve()
+    roots = [root]
+    plain = Path(directory).absolute()
+    for p in (plain, *plain.parents):
+        if p.parent.name == "snapshots" and p.parent.parent.name.startswith(("models--", "datasets--")):
+            roots.append(p.parent.parent.resolve())
+            break
+    return roots
+
+
+def _inside(path: Path, roots: list[Path], what: str) -> Path:
+    real = path.resolve()
+    if not any(real == r or real.is_relative_to(r) for r in roots):
+        raise UnsafeCheckpointError(f"{what} {path} resolves to {real}, outside the checkpoint; refused")
+    return real
+
+
+def _load_json(path: Path, what: str) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UnsafeCheckpointError(f"{what} {path} is not valid JSON: {e}") from e
+    if not isinstance(data, dict):
+        raise UnsafeCheckpointError(f"{what} {path} must hold a JSON object, found {type(data).__name__}")
+    return data
+
+
+def check_safetensors(path: Path, roots: list[Path], what: str) -> None:
+    """The header of a safetensors file is well formed and every tensor lies inside the file."""
+    if not path.is_file():
+        raise UnsafeCheckpointError(f"{what} {path} is missing")
+    real = _inside(path, roots, what)
+    size = real.stat().st_size
+    with open(real, "rb") as f:
+        head = f.read(8)
+        if len(head) < 8:
+            raise UnsafeCheckpointError(f"{what} {path} is truncated ({size} bytes): not a safetensors file")
+        (n,) = struct.unpack("<Q", head)
+        if n > MAX_HEADER_BYTES or n > size - 8:
+            raise UnsafeCheckpointError(
+                f"{what} {path} declares a {n}-byte header in a {size}-byte file: truncated or not safetensors"
+            )
+        raw = f.read(n)
+    try:
+        header = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UnsafeCheckpointError(f"{what} {path} has a malformed safetensors header: {e}") from e
+    data_bytes = size - 8 - n
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        offsets = entry.get("data_offsets") if isinstance(entry, dict) else None
+        if not (isinstance(offsets, list) and len(offsets) == 2 and 0 <= offsets[0] <= offsets[1] <= data_bytes):
+            raise UnsafeCheckpointError(
+                f"{what} {path}: tensor {name!r} lies outside the file's {data_bytes} data bytes (truncated?)"
+            )
+
+
+def check_processor_json(path: Path, roots: list[Path], what: str) -> None:
+    """Every step is registered by name; its state file is a safetensors file next to the JSON."""
+    from lerobot.processor import ProcessorStepRegistry
+
+    _inside(path, roots, what)
+    cfg = _load_json(path, what)
+    steps = cfg.get("steps")
+    if not isinstance(steps, list):
+        raise UnsafeCheckpointError(f"{what} {path} has no list of 'steps'")
+    registered = set(ProcessorStepRegistry.list())
+    for i, step in enumerate(steps):
+        if not isinstance(step, dict):
+            raise UnsafeCheckpointError(f"{what} {path}, step {i}: not a JSON object")
+        name = step.get("registry_name")
+        if name is None:
+            raise UnsafeCheckpointError(
+                f"{what} {path}, step {i}: names class {step.get('class')!r} instead of a registered processor "
+                f"step; loading it would import and call that class. Refused"
+            )
+        if name not in registered:
+            raise UnsafeCheckpointError(
+                f"{what} {path}, step {i}: {name!r} is not a registered processor step (is the plugin that "
+                f"provides it installed?)"
+            )
+        if not isinstance(step.get("config", {}), dict):
+            raise UnsafeCheckpointError(f"{what} {path}, step {i} ({name}): 'config' must be a JSON object")
+        state = step.get("state_file")
+        if state is not None:
+            if not isinstance(state, str) or Path(state).name != state or not state.endswith(".safetensors"):
+                raise UnsafeCheckpointError(
+                    f"{what} {path}, step {i} ({name}): state_file {state!r} must be a .safetensors file name "
+                    f"in the checkpoint folder"
+                )
+            check_safetensors(path.parent / state, roots, f"{what} state file of step {i} ({name})")
+
+
+def check_checkpoint(directory: str | Path, what: str, roots: list[Path] | None = None) -> None:
+    """Check one checkpoint folder (config.json, model.safetensors, processor JSONs and their state files)."""
+    directory = Path(directory)
+    roots = roots or allowed_roots(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{what} checkpoint {directory} does not exist")
+    _inside(directory, roots, what)
+    config = directory / "config.json"
+    if config.exists():
+        _inside(config, roots, what)
+        _load_json(config, f"{what} config")
+    weights = directory / "model.safetensors"
+    if weights.exists() or weights.is_symlink():
+        check_safetensors(weights, roots, f"{what} weights")
+    for name in PROCESSOR_FILES:
+        if (directory / name).exists() or (directory / name).is_symlink():
+            check_processor_json(directory / name, roots, f"{what} processor")

@@ -1,0 +1,129 @@
+"""Hostile and broken checkpoints: nothing in them runs or is read from outside them, and each refusal names the
+file (``lerobot_policy_bgr.checkpoint_safety``)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from point_policies import make_bgr, make_checkpoint, point_value_config, record_point_demos, tiny_diffusion_config
+
+from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
+from lerobot_policy_bgr.checkpoint_safety import UnsafeCheckpointError, check_checkpoint
+
+CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1"}
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory) -> Path:
+    """A saved bgr checkpoint (untrained point sub-policies): the template every hostile copy starts from."""
+    tmp = tmp_path_factory.mktemp("faults")
+    record_point_demos(tmp / "demos", episodes=8)
+    base = make_checkpoint(tiny_diffusion_config(), tmp / "demos", tmp / "base")
+    value = make_checkpoint(point_value_config(), tmp / "demos", tmp / "value")
+    policy, _, _ = make_bgr(base, value)
+    policy.save_pretrained(tmp / "bgr")
+    return tmp / "bgr"
+
+
+@pytest.fixture
+def copy(saved, tmp_path) -> Path:
+    out = tmp_path / "bgr"
+    shutil.copytree(saved, out)
+    return out
+
+
+def edit_json(path: Path, fn) -> None:
+    data = json.loads(path.read_text())
+    fn(data)
+    path.write_text(json.dumps(data))
+
+
+def code_running_step(marker: Path) -> dict:
+    return {"class": "subprocess.Popen", "config": {"args": ["touch", str(marker)]}}
+
+
+@pytest.mark.parametrize("where", ["base", "value", "."])
+def test_a_processor_step_that_would_run_code_is_refused_before_loading(copy, tmp_path, where):
+    marker = tmp_path / "ran"
+    edit_json(copy / where / "policy_preprocessor.json", lambda d: d["steps"].insert(0, code_running_step(marker)))
+    with pytest.raises(
+        UnsafeCheckpointError, match=r"policy_preprocessor.json, step 0: names class 'subprocess.Popen'"
+    ):
+        BGRPolicy.from_pretrained(copy)
+    assert not marker.exists()
+
+
+def test_the_lerobot_eval_route_refuses_it_too(copy, tmp_path):
+    marker = tmp_path / "ran"
+    edit_json(copy / "base" / "policy_postprocessor.json", lambda d: d["steps"].append(code_running_step(marker)))
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_eval", f"--policy.path={copy}", "--env.type=bgr_point",
+           "--env.task=test", "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false",
+           f"--output_dir={tmp_path / 'eval'}"]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert res.returncode != 0 and not marker.exists()
+    assert "base/policy_postprocessor.json" in res.stderr and "subprocess.Popen" in res.stderr
+
+
+def test_a_value_head_checkpoint_is_checked_on_its_own(copy, tmp_path):
+    marker = tmp_path / "ran"
+    edit_json(copy / "value" / "policy_preprocessor.json", lambda d: d["steps"].append(code_running_step(marker)))
+    with pytest.raises(UnsafeCheckpointError, match="names class"):
+        BGRValuePolicy.from_pretrained(copy / "value")
+    assert not marker.exists()
+
+
+def test_state_files_must_be_plain_names_inside_the_checkpoint(copy, tmp_path):
+    outside = tmp_path / "evil.safetensors"
+    shutil.copy(copy / "base" / "model.safetensors", outside)
+    pre = copy / "base" / "policy_preprocessor.json"
+    edit_json(pre, lambda d: d["steps"][-1].update(state_file="../../evil.safetensors"))
+    with pytest.raises(UnsafeCheckpointError, match=r"state_file '../../evil.safetensors' must be a .safetensors"):
+        BGRPolicy.from_pretrained(copy)
+
+
+def test_a_link_out_of_the_checkpoint_is_refused_and_a_hub_cache_link_is_not(copy, tmp_path):
+    weights = copy / "value" / "model.safetensors"
+    outside = tmp_path / "elsewhere.safetensors"
+    shutil.move(weights, outside)
+    weights.symlink_to(outside)
+    with pytest.raises(UnsafeCheckpointError, match=r"value weights .*model.safetensors resolves to .*outside"):
+        BGRPolicy.from_pretrained(copy)
+    # the Hugging Face cache keeps every file as a link into the repo's blobs/: that is inside the checkpoint
+    repo = tmp_path / "hub" / "models--me--bgr"
+    snap = repo / "snapshots" / "abc123"
+    shutil.copytree(copy, snap, symlinks=True)
+    (repo / "blobs").mkdir()
+    blob = repo / "blobs" / "0123abcd"
+    shutil.move(outside, blob)
+    (snap / "value" / "model.safetensors").unlink()
+    (snap / "value" / "model.safetensors").symlink_to(blob)
+    check_checkpoint(snap / "value", "bgr value", None)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "header"])
+def test_broken_safetensors_name_the_file_and_the_sub_policy(copy, damage):
+    weights = copy / "base" / "model.safetensors"
+    data = weights.read_bytes()
+    if damage == "truncate":
+        weights.write_bytes(data[: len(data) // 2])
+        match = r"bgr base weights .*base/model.safetensors: tensor .* outside the file"
+    else:
+        weights.write_bytes((10**12).to_bytes(8, "little") + data[8:])
+        match = r"bgr base weights .*base/model.safetensors declares a 1000000000000-byte header"
+    with pytest.raises(UnsafeCheckpointError, match=match):
+        BGRPolicy.from_pretrained(copy)
+
+
+def test_bad_json_and_unknown_steps_are_named(copy):
+    (copy / "config.json").write_text('{"type": "bgr", ')
+    with pytest.raises(UnsafeCheckpointError, match=r"bgr config .*config.json is not valid JSON"):
+        BGRPolicy.from_pretrained(copy)
+    shutil.copy(copy / "base" / "config.json", copy / "config.json")  # any valid JSON; the next check is first
+    edit_json(copy / "value" / "policy_preprocessor.json", lambda d: d["steps"][0].update(registry_name="nope"))
+    with pytest.raises(UnsafeCheckpointError, match=r"step 0: 'nope' is not a registered processor step"):
+        BGRPolicy.from_pretrained(copy)
