@@ -247,6 +247,42 @@ def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):
         )
 
 
+def test_huge_observation_gives_an_error_naming_the_sub_policy_not_nan_actions(ckpts):
+    policy, pre, _ = make_bgr(*ckpts)
+    with pytest.raises(ValueError, match=r"the base policy produced a non-finite action chunk for env \[1\]"):
+        policy.select_action(pre(obs_batch([[0.0, 0.0], [1e30, 0.0]])))
+
+
+BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hide them all behind one line)
+    "--policy.mode=foo": "--policy.mode must be one of",
+    "--policy.num_samples=0": "--policy.num_samples must be >= 1",
+    "--policy.k=0": "--policy.k must be >= 1",
+    "--policy.n_std=-1": "--policy.n_std must be a finite number >= 0",
+    "--policy.progress_ratio=0": "--policy.progress_ratio must be a finite number > 0",
+    "--policy.base_num_inference_steps=-3": "--policy.base_num_inference_steps must be >= 1",
+    "--policy.expected_progress_per_step=0": "--policy.expected_progress_per_step must lie in",
+    "--policy.action_space.type=velocity": "--policy.action_space.type must be one of",
+    "--policy.recovery.max_steps=0": "--policy.recovery.max_steps must be >= 1",
+    "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs a 'diffusion' one",
+    "--policy.value_policy_path=/nonexistent": "value checkpoint /nonexistent does not exist",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flag", sorted(BAD_FLAGS))
+def test_lerobot_eval_shows_each_config_error(ckpts, tmp_path, flag):
+    base, value = ckpts
+    flag = flag.replace("VALUE", str(value))
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_eval", "--env.type=bgr_point", "--eval.n_episodes=1",
+           "--eval.use_async_envs=false", "--policy.type=bgr", f"--policy.base_policy_path={base}",
+           f"--policy.value_policy_path={value}", "--policy.device=cpu", flag,
+           f"--output_dir={tmp_path / 'e'}"]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert res.returncode != 0
+    assert BAD_FLAGS[flag.replace(str(value), "VALUE")] in res.stderr, res.stderr[-2000:]
+    assert "Couldn't instantiate class BGRConfig" not in res.stderr
+
+
 def test_nan_observation_names_env_and_key(ckpts):
     policy, pre, _ = make_bgr(*ckpts)
     batch = obs_batch([[0.0, 0.0], [float("nan"), 0.0]])

@@ -73,6 +73,11 @@ def test_bgr_on_ee_deltas_collect_train_eval(env_type, tmp_path):
         3,
         1.0,
     )
+    # the same demos declared absolute: their deltas span far less than the observed positions, and bgr says so
+    cfg.action_space = type(cfg.action_space)(type="absolute_ee")
+    with pytest.raises(ValueError, match="do not look like absolute_ee targets"):
+        BGRPolicy(cfg)
+    cfg.action_space = type(cfg.action_space)(type="delta_ee")
     pre, post = make_bgr_pre_post_processors(cfg)
     module, name = spec.split(":")
     env_cls = getattr(importlib.import_module(module), name)
