@@ -98,3 +98,78 @@ def test_bad_arguments(tmp_path):
 
     with pytest.raises(ValueError, match="unknown task variant 'hard'"):
         PointGoalsEnv(task="hard")
+
+
+def run_collect(root: Path, episodes: int, *extra: str, workers: int = 1):
+    return subprocess.run(
+        collect_cmd(root, episodes, workers, *extra), capture_output=True, text=True, env=ENV, timeout=600
+    )
+
+
+def test_root_is_checked_before_the_first_episode(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    res = run_collect(empty, 2)
+    assert res.returncode == 0, res.stderr[-2000:]  # an existing empty directory is fine
+    assert LeRobotDataset("local/point", root=empty).meta.total_episodes == 2
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    res = run_collect(afile, 2)
+    assert res.returncode != 0 and "is a file" in res.stderr and not (tmp_path / "afile.shards").exists()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    res = run_collect(other, 2)
+    assert res.returncode != 0 and "is not a collection of ours" in res.stderr
+    assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_a_rerun_with_other_options_is_refused_naming_them(tmp_path):
+    root = tmp_path / "demos"
+    assert run_collect(root, 2, "--keep-shards").returncode == 0
+    res = run_collect(root, 2, "--seed", "5")
+    assert res.returncode != 0 and "--seed: 0 there, 5 now" in res.stderr
+    res = run_collect(root, 2, "--obs-type", "pixels_state")
+    assert res.returncode != 0 and "--obs-type: 'state' there, 'pixels_state' now" in res.stderr
+    (root / "meta" / "bgr_collect.json").unlink()  # now an unfinished collection: its shards say how it was made
+    res = run_collect(root, 2, "--repo-id", "local/other")
+    assert res.returncode != 0 and "unfinished collection made with other options" in res.stderr
+
+
+def test_an_interrupted_aggregation_is_redone(tmp_path):
+    reference = tmp_path / "reference"
+    assert run_collect(reference, 3).returncode == 0
+    root = tmp_path / "demos"
+    assert run_collect(root, 3, "--keep-shards").returncode == 0
+    # what a kill during aggregation leaves: a partly written root without its manifest, all shards intact
+    (root / "meta" / "bgr_collect.json").unlink()
+    data = next((root / "data").rglob("*.parquet"))
+    data.write_bytes(data.read_bytes()[:100])
+    res = run_collect(root, 3)
+    assert res.returncode == 0, res.stderr[-2000:]
+    torch.testing.assert_close(torch.from_numpy(states(root)), torch.from_numpy(states(reference)))
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
+    reference = tmp_path / "reference"
+    assert run_collect(reference, 12, workers=2).returncode == 0
+    root = tmp_path / "demos"
+    proc = subprocess.Popen(
+        collect_cmd(root, 12, 2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+        start_new_session=True,
+    )  # fmt: skip
+    shards = tmp_path / "demos.shards"
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(shards.glob("seed-*/meta/episodes"))) < 3:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
+    t0 = time.time()
+    _, err = proc.communicate(timeout=120)
+    assert time.time() - t0 < 30 and proc.returncode != 0
+    assert "interrupted:" in err and "Traceback" not in err and "KeyboardInterrupt" not in err
+    logged = {json.loads(line)["seed"] for line in (shards / "attempts.jsonl").read_text().splitlines()}
+    finished = {int(p.parent.parent.name.split("-")[1]) for p in shards.glob("seed-*/meta/episodes")}
+    assert finished and finished <= logged  # every finished episode was logged, so the rerun keeps it
+    res = run_collect(root, 12, workers=2)
+    assert res.returncode == 0, res.stderr[-2000:]
+    torch.testing.assert_close(torch.from_numpy(states(root)), torch.from_numpy(states(reference)))

@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import shutil
+import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,6 +119,67 @@ def _read_log(path: Path) -> dict[int, dict]:
     return out
 
 
+OPTION_KEYS = ("env", "task", "obs_type", "image_size", "seed", "repo_id", "use_videos")
+
+
+def _options(args: argparse.Namespace) -> dict:
+    """What makes two collections the same dataset (``--episodes`` may grow; ``--workers`` does not matter)."""
+    return {
+        "env": args.env,
+        "task": args.task,
+        "obs_type": args.obs_type,
+        "image_size": args.image_size,
+        "seed": args.seed,
+        "repo_id": args.repo_id,
+        "use_videos": not args.no_videos,
+    }
+
+
+def _differences(saved: dict, wanted: dict) -> list[str]:
+    """The options that differ (only those the saved record has: older manifests hold fewer)."""
+    return [
+        f"--{k.replace('_', '-')}: {saved[k]!r} there, {wanted[k]!r} now"
+        for k in OPTION_KEYS
+        if k in saved and saved[k] != wanted[k]
+    ]
+
+
+def _check_root(root: Path, shards: Path, options: dict) -> dict | None:
+    """Refuse, before the first episode, a --root that cannot become this collection; return its finished
+    manifest where it already is one."""
+    if root.exists() and not root.is_dir():
+        raise SystemExit(f"--root {root} is a file; give a directory (it is created if missing)")
+    manifest_path = root / "meta" / "bgr_collect.json"
+    if manifest_path.exists():
+        manifest = json.loads(manifest_path.read_text())
+        diff = _differences(manifest, options)
+        if diff:
+            raise SystemExit(
+                f"{root} holds a collection made with other options ({'; '.join(diff)}); choose another --root"
+            )
+        return manifest
+    if root.exists() and any(root.iterdir()) and not (shards / "options.json").exists():
+        raise SystemExit(
+            f"{root} exists, is not empty and is not a collection of ours; remove it or choose another --root"
+        )
+    if (shards / "options.json").exists():
+        diff = _differences(json.loads((shards / "options.json").read_text()), options)
+        if diff:
+            raise SystemExit(
+                f"{shards} holds an unfinished collection made with other options ({'; '.join(diff)}); rerun with "
+                f"those options, or remove it"
+            )
+    parent = root if root.exists() else next(p for p in root.parents if p.exists())
+    if not os.access(parent, os.W_OK):
+        raise SystemExit(f"--root {root}: {parent} is not writable")
+    return None
+
+
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which stops them after their current episode."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run(args: argparse.Namespace) -> dict:
     if args.episodes < 1 or args.workers < 1:
         raise SystemExit("--episodes and --workers must be >= 1")
@@ -124,17 +187,19 @@ def run(args: argparse.Namespace) -> dict:
     from lerobot.datasets.aggregate import aggregate_datasets
 
     root: Path = args.root
-    manifest_path = root / "meta" / "bgr_collect.json"
-    if manifest_path.exists():
-        manifest = json.loads(manifest_path.read_text())
-        if manifest["episodes"] >= args.episodes and manifest["env"] == args.env and manifest["task"] == args.task:
+    shards = root.with_name(root.name + ".shards")
+    options = _options(args)
+    manifest = _check_root(root, shards, options)
+    if manifest is not None:
+        if manifest["episodes"] >= args.episodes:
             print(f"{root} already holds {manifest['episodes']} {args.env}/{args.task} demos; nothing to do")
             return manifest
-        raise SystemExit(f"{root} already holds a different dataset ({manifest}); choose another --root")
-    if root.exists() and any(root.iterdir()):
-        raise SystemExit(f"{root} exists and is not a finished collection; remove it or choose another --root")
-    shards = root.with_name(root.name + ".shards")
+        raise SystemExit(
+            f"{root} holds {manifest['episodes']} demos, fewer than --episodes {args.episodes}: collect into another "
+            f"--root (a finished dataset is not extended)"
+        )
     shards.mkdir(parents=True, exist_ok=True)
+    (shards / "options.json").write_text(json.dumps(options, indent=2))
     log_path = shards / "attempts.jsonl"
     log = _read_log(log_path)
     # a logged kept seed whose shard vanished (or was never finalised) is simply redone
@@ -152,8 +217,19 @@ def run(args: argparse.Namespace) -> dict:
         shards=str(shards),
     )
     # not multiprocessing.Pool: its daemonic workers may not start the processes LeRobot encodes videos with
-    pool = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"))
-    with pool, open(log_path, "a") as log_file:
+    pool = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
+    futures = []
+    log_file = open(log_path, "a")  # closed below, also on Ctrl-C
+
+    def record(seed: int, ok: bool, length: int) -> None:
+        log[seed] = {"seed": seed, "kept": ok, "length": length}
+        log_file.write(json.dumps(log[seed]) + "\n")
+        log_file.flush()
+        if ok:
+            kept.append(seed)
+            bar.update(1)
+
+    try:
         while len([s for s in kept if s >= args.seed]) < args.episodes:
             missing = args.episodes - len([s for s in kept if s >= args.seed])
             batch = []
@@ -161,17 +237,28 @@ def run(args: argparse.Namespace) -> dict:
                 if next_seed not in log:
                     batch.append(Job(seed=next_seed, **job_args))
                 next_seed += 1
-            for done in as_completed([pool.submit(run_job, job) for job in batch]):
-                seed, ok, length = done.result()
-                log[seed] = {"seed": seed, "kept": ok, "length": length}
-                log_file.write(json.dumps(log[seed]) + "\n")
-                log_file.flush()
-                if ok:
-                    kept.append(seed)
-                    bar.update(1)
+            futures = [pool.submit(run_job, job) for job in batch]
+            for done in as_completed(futures):
+                record(*done.result())
+    except KeyboardInterrupt:
+        # episodes not started are dropped; those already handed to a worker finish and are logged
+        pool.shutdown(wait=True, cancel_futures=True)
+        for f in futures:
+            if f.done() and not f.cancelled() and f.exception() is None and f.result()[0] not in log:
+                record(*f.result())
+        log_file.close()
+        bar.close()
+        done = len([s for s in kept if s >= args.seed])
+        raise SystemExit(
+            f"interrupted: {done} of {args.episodes} demos are kept in {shards}; rerun to continue"
+        ) from None
+    log_file.close()
+    pool.shutdown()
     bar.close()
     chosen = sorted(s for s in kept if s >= args.seed)[: args.episodes]
     rejected = sorted(s for s, r in log.items() if not r["kept"] and s <= chosen[-1])
+    if root.exists():  # empty, or left by an interrupted aggregation (the shards are all still there)
+        shutil.rmtree(root)
     print(f"aggregating {len(chosen)} demos into {root} ({len(rejected)} rejected attempts)")
     aggregate_datasets(
         repo_ids=[args.repo_id] * len(chosen),
@@ -180,15 +267,13 @@ def run(args: argparse.Namespace) -> dict:
         aggr_root=root,
     )
     manifest = {
-        "env": args.env,
-        "task": args.task,
+        **options,
         "episodes": len(chosen),
         "seeds": chosen,
         "rejected_seeds": rejected,
-        "obs_type": args.obs_type,
-        "image_size": args.image_size,
     }
-    manifest_path.write_text(json.dumps(manifest, indent=2))
+    # written last: a root without it is an unfinished aggregation, redone by the next run
+    (root / "meta" / "bgr_collect.json").write_text(json.dumps(manifest, indent=2))
     if not args.keep_shards:
         shutil.rmtree(shards)
     if args.push_to_hub:
