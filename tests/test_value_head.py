@@ -140,6 +140,24 @@ def test_value_report_writes_plot_and_calibration(trained, dataset_root, tmp_pat
         )
 
 
+def test_value_report_refuses_missing_episodes_and_another_envs_dataset(trained, dataset_root, tmp_path):
+    from lerobot_bgr.cli import main
+
+    def report(root, *episodes):
+        args = ["value-report", "--value-path", str(trained), "--repo-id", REPO, "--root", str(root), "--episodes"]
+        return main([*args, *map(str, episodes), "--out", str(tmp_path)])
+
+    with pytest.raises(ValueError, match=r"episodes \[40, 41\] are not in dataset"):  # not a hub look-up
+        report(dataset_root, 4, 40, 41)
+    from point_policies import record_point_demos
+
+    point = tmp_path / "point"
+    record_point_demos(point, episodes=2)
+    with pytest.raises(ValueError, match=r"the value head reads observation.images.cam, which dataset local/point"):
+        main(["value-report", "--value-path", str(trained), "--repo-id", "local/point", "--root", str(point),
+              "--episodes", "0", "--out", str(tmp_path)])  # fmt: skip
+
+
 def test_bad_input_errors_name_the_keys(dataset_root):
     state_only = {
         "observation.state": PolicyFeature(FeatureType.STATE, (4,)),

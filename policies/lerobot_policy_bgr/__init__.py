@@ -2,13 +2,37 @@
 
 LeRobot imports this module at start-up because the distribution is named ``lerobot_policy_bgr``; importing
 it registers the plugin's policy types (``--policy.type=bgr``, ``--policy.type=bgr_value``) and env types
-(``--env.type=bgr_point``, ``bgr_caddy``, ``bgr_objectlift``) with LeRobot's config registries. The method
+(``--env.type=bgr_point``, ``bgr_caddy``, ``bgr_objectlift``, ``bgr_so101``, ``bgr_fetch``) with LeRobot's config
+registries. The method
 itself lives in :mod:`lerobot_bgr`; each policy type is a LeRobot configuration/modeling/processor triple in
 its own subpackage.
 """
 
-from lerobot_bgr_envs.configs import BGRCaddyEnv, BGRObjectLiftEnv, BGRPointEnv
+import logging
+import sys
+
+from lerobot_bgr_envs.configs import BGRCaddyEnv, BGRFetchEnv, BGRObjectLiftEnv, BGRPointEnv, BGRSO101Env
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 
-__all__ = ["BGRCaddyEnv", "BGRConfig", "BGRObjectLiftEnv", "BGRPointEnv", "BGRValueConfig"]
+
+def _not_a_scratch_bgr(record: logging.LogRecord) -> bool:
+    """LeRobot's eval config warns "evaluated policy will be built from scratch (random weights)" whenever no
+    --policy.path is given. A bgr policy given its trained sub-policies by path is not random: drop that line
+    for it (and only it); the policy logs where its sub-policies come from instead."""
+    argv = sys.argv[1:]
+    bgr_with_paths = "--policy.type=bgr" in argv and any(a.startswith("--policy.base_policy_path=") for a in argv)
+    return not (bgr_with_paths and "built from scratch" in record.getMessage())
+
+
+logging.getLogger("lerobot.configs.eval").addFilter(_not_a_scratch_bgr)
+
+__all__ = [
+    "BGRCaddyEnv",
+    "BGRConfig",
+    "BGRFetchEnv",
+    "BGRObjectLiftEnv",
+    "BGRPointEnv",
+    "BGRSO101Env",
+    "BGRValueConfig",
+]

@@ -168,14 +168,31 @@ def plot_episodes(episodes: list[EpisodeValues], threshold: float, path: Path) -
 
 
 def run(args: argparse.Namespace) -> dict:
-    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.utils.feature_utils import dataset_to_policy_features
 
     policy, pre = load_value_head(args.value_path, args.device)
-    ds = LeRobotDataset(args.repo_id, root=args.root, episodes=args.episodes)
-    known = set(int(i) for i in ds.meta.episodes["episode_index"])
+    # the episodes and features are checked on the metadata first: a missing episode must not send
+    # LeRobotDataset looking for it on the hub
+    meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
+    known = set(int(i) for i in meta.episodes["episode_index"])
     unknown = sorted(set(args.episodes) - known)
     if unknown:
-        raise ValueError(f"episodes {unknown} are not in dataset {args.repo_id} (it has {len(known)} episodes)")
+        raise ValueError(
+            f"episodes {unknown} are not in dataset {args.repo_id} "
+            f"(it has episodes 0..{max(known)}, {len(known)} in all)"
+        )
+    available = dataset_to_policy_features(meta.features)
+    for key in policy.config.value_image_keys + policy.config.value_state_keys:
+        want = tuple(policy.config.input_features[key].shape)
+        if key not in available:
+            raise ValueError(f"the value head reads {key}, which dataset {args.repo_id} does not have")
+        if tuple(available[key].shape) != want:
+            raise ValueError(
+                f"the value head was trained on {key} of shape {want}; dataset {args.repo_id} has "
+                f"{tuple(available[key].shape)} (a value head of another env?)"
+            )
+    ds = LeRobotDataset(args.repo_id, root=args.root, episodes=args.episodes)
     episodes = predict_episodes(policy, pre, ds, args.batch_size)
     rate = policy.config.expected_progress_per_step
     if rate is None:

@@ -1,6 +1,7 @@
 """The ``bgr`` policy: Algorithm 1 around any LeRobot diffusion policy, per env of a vectorised rollout."""
 
 import dataclasses
+import logging
 import os
 from pathlib import Path
 
@@ -71,6 +72,11 @@ class BGRPolicy(PreTrainedPolicy):
         self.config = config
         base, value = make_sub_policies(config, dataset_stats, dataset_meta)
         check_compatibility(config, base, value)
+        logging.getLogger(__name__).info(
+            "bgr: base policy %s, value head %s",
+            config.base_policy_path or "built fresh (trained here)",
+            config.value_policy_path or "built fresh (trained here)",
+        )
         # sub-policies as submodules (their weights are saved in subfolders); processors as plain attributes
         self.base, self.value = base.policy, value.policy
         self._base_io, self._value_io = base, value
