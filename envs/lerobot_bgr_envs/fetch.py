@@ -26,6 +26,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_bgr_envs import hidden_wall
+
 TASKS = ("train", "test")
 ENV_STATE_DIM = 9  # block position, block rotation, goal
 MAX_DELTA = 0.05  # metres per step: the peer's scale of a full command
@@ -33,7 +35,6 @@ MIN_CARRY = 0.15
 WALL_HALF_SIZE = (0.005, 0.06, 0.06)  # 1 cm thick, 12 cm wide, 12 cm tall from the table
 CARRY_RISE = 0.05  # the straight carry's block height above the table
 ARC_RISE = 0.20  # the arc's
-_WALL = "bgr_hidden_wall"
 _WALL_BIT = 2  # the peer's scene uses collision bit 1 only (checked)
 
 
@@ -41,21 +42,14 @@ def _walled_fetch_class():
     from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
 
     class WalledFetchPickAndPlace(MujocoFetchPickAndPlaceEnv):
-        """The peer's env with an invisible box appended to its scene (every existing id unchanged)."""
+        """The peer's env with the hidden wall in its scene (``lerobot_bgr_envs.hidden_wall``)."""
 
         def _initialize_simulation(self):
             super()._initialize_simulation()
             old, state = self.model, self.data
-            spec = mujoco.MjSpec.from_file(self.fullpath)
-            body = spec.worldbody.add_body(name=_WALL, pos=[0, 0, -1])
-            body.add_geom(name=_WALL, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(WALL_HALF_SIZE), rgba=[0, 0, 0, 0])
-            new = spec.compile()
-            if ((old.geom_contype | old.geom_conaffinity) & _WALL_BIT).any() or new.nq != old.nq:
-                raise RuntimeError("the peer's Fetch scene is not the layout the hidden wall expects")
-            wall, block = new.geom(_WALL).id, new.geom("object0").id
-            new.geom_contype[wall] = new.geom_conaffinity[wall] = _WALL_BIT
-            new.geom_contype[block] |= _WALL_BIT  # the wall stops the block, not the arm
-            new.vis.global_.offwidth, new.vis.global_.offheight = old.vis.global_.offwidth, old.vis.global_.offheight
+            new, self.wall_body, self.wall_geom = hidden_wall.compile_with_wall(
+                mujoco.MjSpec.from_file(self.fullpath), old, WALL_HALF_SIZE, "object0", _WALL_BIT
+            )
             new.eq_data[:] = old.eq_data  # the peer's _env_setup re-anchored the mocap weld in its model
             data = mujoco.MjData(new)
             for name in ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat"):
@@ -64,7 +58,6 @@ def _walled_fetch_class():
             mujoco.mj_forward(new, data)
             self.model, self.data = new, data
             self._model_names = self._utils.MujocoModelNames(new)
-            self.wall_body, self.wall_geom = new.body(_WALL).id, wall
 
     return WalledFetchPickAndPlace
 
@@ -112,13 +105,15 @@ class FetchPickPlaceEnv(gym.Env):
             raw, _ = self.sim.reset()
         self._raw = raw
         if self.task == "test":
-            block, goal = raw["observation"][3:6], raw["desired_goal"]
-            d = goal[:2] - block[:2]
-            m = self.sim.model
-            m.body_pos[self.sim.wall_body] = [*(block[:2] + d / 2), self.table_height + WALL_HALF_SIZE[2]]
-            yaw = np.arctan2(d[1], d[0])  # the box's thin x axis along the carry line
-            m.body_quat[self.sim.wall_body] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
-            mujoco.mj_forward(m, self.sim.data)
+            hidden_wall.place(
+                self.sim.model,
+                self.sim.data,
+                self.sim.wall_body,
+                raw["observation"][3:5],
+                raw["desired_goal"][:2],
+                self.table_height,
+                WALL_HALF_SIZE,
+            )
         return self._obs(raw), self._info(False)
 
     def step(self, action):
@@ -158,10 +153,7 @@ class FetchPickPlaceEnv(gym.Env):
         return np.asarray(self._raw["desired_goal"], np.float64)
 
     def touching_wall(self) -> bool:
-        if self.task != "test":
-            return False
-        d, wall = self.sim.data, self.sim.wall_geom
-        return any(wall in (d.contact[i].geom1, d.contact[i].geom2) for i in range(d.ncon))
+        return self.task == "test" and hidden_wall.touching(self.sim.data, self.sim.wall_geom)
 
     @staticmethod
     def _obs(raw: dict) -> dict:
