@@ -33,6 +33,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_policy_bgr.select_adversarial",
         "Pick SimObjectLift's adversarial objects: the novel ones a trained base policy lifts least often",
     ),
+    "bundle": (
+        "lerobot_policy_bgr.bundle",
+        "Bundle a trained diffusion base and bgr_value head into one bgr checkpoint (to evaluate, share or push)",
+    ),
     "value-report": (
         "lerobot_policy_bgr.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",

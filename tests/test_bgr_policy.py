@@ -206,6 +206,26 @@ def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
         torch.testing.assert_close(a, b, msg=k)
 
 
+def test_bundle_two_checkpoints_into_one_bgr_checkpoint(ckpts, tmp_path):
+    from lerobot_bgr.cli import main
+
+    base, value = ckpts
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({"progress_ratio": 0.42, "k": 8, "n_std": 2.0}))
+    out = tmp_path / "bundle"
+    args = ["bundle", "--base", str(base), "--value", str(value), "--out", str(out), "--calibration", str(cal)]
+    assert main([*args, "--set", "num_samples=3", "recovery.max_steps=40", 'mode="bgr_no_skew"']) == 0
+    loaded = BGRPolicy.from_pretrained(out)
+    c = loaded.config
+    assert (c.progress_ratio, c.k, c.num_samples, c.mode, c.recovery.max_steps) == (0.42, 8, 3, "bgr_no_skew", 40)
+    assert c.action_space.type == "absolute_ee" and loaded.action_space.position == (0, 1)
+    assert {"observation.state", "observation.environment_state"} <= set(c.input_features)
+    for (k, a), (_, b) in zip(make_bgr(base, value)[0].state_dict().items(), loaded.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, msg=k)
+    with pytest.raises(SystemExit, match="exists and is not empty"):
+        main(args)
+
+
 def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):
     base, value = ckpts
     with pytest.raises(ValueError, match="'bgr_value' policy; bgr needs a 'diffusion'"):

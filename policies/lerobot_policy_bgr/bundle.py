@@ -1,0 +1,87 @@
+"""``lerobot-bgr bundle``: two trained checkpoints (a diffusion base and a bgr_value head) -> one bgr checkpoint.
+
+The bundle holds both sub-policies with their processors, the action space and any other bgr setting (e.g. the
+``progress_ratio`` that ``lerobot-bgr calibrate`` printed), so that ``lerobot-eval --policy.path=<bundle>``,
+``push_to_hub`` and ``BGRPolicy.from_pretrained`` need nothing else. It is built — and so checked, like any
+bgr policy — on the sub-policies' own features before it is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--base", required=True, help="diffusion checkpoint (a pretrained_model dir or hub id)")
+    parser.add_argument("--value", required=True, help="bgr_value checkpoint (a pretrained_model dir or hub id)")
+    parser.add_argument("--out", type=Path, required=True, help="the bgr checkpoint directory to write")
+    parser.add_argument("--action-space", default="absolute_ee", help="absolute_ee | delta_ee | joint_position")
+    parser.add_argument(
+        "--calibration", type=Path, help="a `lerobot-bgr calibrate` output: its progress_ratio (and k, n_std)"
+    )
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="other bgr fields, JSON values (e.g. k=10 mode='\"bgr_no_skew\"' recovery.max_steps=60)",
+    )
+
+
+def _overrides(pairs: list[str]) -> dict:
+    out: dict = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE")
+        key, raw = pair.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw  # a bare string
+        *parts, last = key.split(".")
+        node = out
+        for p in parts:
+            node = node.setdefault(p, {})
+        node[last] = value
+    return out
+
+
+def bundle(base: str, value: str, out: Path, action_space: str = "absolute_ee", overrides: dict | None = None) -> Path:
+    """Build the bgr policy over ``base`` and ``value`` (their own features) and save it to ``out``."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
+    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+    from lerobot_policy_bgr.checkpoint_safety import local_checkpoint
+
+    if out.exists() and any(out.iterdir()):
+        raise SystemExit(f"--out {out} exists and is not empty")
+    base, value = local_checkpoint(base), local_checkpoint(value)
+    base_cfg, value_cfg = PreTrainedConfig.from_pretrained(base), PreTrainedConfig.from_pretrained(value)
+    inputs = {**value_cfg.input_features, **base_cfg.input_features}
+    overrides = overrides or {}
+    space = {"type": action_space, **overrides.pop("action_space", {})}
+    cfg = make_bgr_config(
+        {"action_space": space},
+        overrides,
+        device="cpu",
+        base_policy_path=str(base),
+        value_policy_path=str(value),
+        input_features=inputs,
+        output_features=dict(base_cfg.output_features),
+    )
+    policy = BGRPolicy(cfg)
+    policy.save_pretrained(out)
+    return out
+
+
+def run(args: argparse.Namespace) -> Path:
+    overrides = _overrides(args.set)
+    if args.calibration is not None:
+        cal = json.loads(args.calibration.read_text())
+        overrides = {"progress_ratio": cal["progress_ratio"], "k": cal["k"], "n_std": cal["n_std"], **overrides}
+    out = bundle(args.base, args.value, args.out, args.action_space, overrides)
+    print(f"wrote the bgr checkpoint {out}: lerobot-eval --policy.path={out} ...")
+    return out
