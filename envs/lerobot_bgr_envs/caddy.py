@@ -226,6 +226,10 @@ class CaddyGraspEnv(FrankaGymEnv):
         return {"failure": self._stuck > 0, "blocked": list(self._rs.blocked)}
 
 
-def make_env(task: str = "train", obs_type: str = "state", image_size: int = 84) -> CaddyGraspEnv:
-    """The collection entry point (``lerobot-bgr collect --env bgr_caddy``)."""
-    return CaddyGraspEnv(task=task, obs_type=obs_type, image_size=image_size)
+def make_env(task: str = "train", obs_type: str = "state", image_size: int = 84, control: str = "ee") -> CaddyGraspEnv:
+    """The collection entry point (``lerobot-bgr collect --env bgr_caddy``); ``control="joint"`` records demos for
+    a joint-position policy: the expert drives end-effector targets and each step is labelled with the joint
+    positions it reached."""
+    if control == "joint":
+        return CaddyGraspEnv(task=task, obs_type=obs_type, image_size=image_size, relabel_joints=True)
+    return CaddyGraspEnv(task=task, obs_type=obs_type, image_size=image_size, control=control)

@@ -44,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repo-id", required=True, help="dataset repo id (any name when not pushing)")
     parser.add_argument("--obs-type", default="state", help="state / pixels_state (env-dependent)")
     parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument(
+        "--control",
+        default="ee",
+        choices=["ee", "joint"],
+        help="Franka tasks: joint = demos for a joint-position policy (joint states, actions = joints reached)",
+    )
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0, help="first candidate seed")
     parser.add_argument("--no-videos", action="store_true", help="store camera frames as images, not video")
@@ -64,6 +70,7 @@ class Job:
     task: str
     obs_type: str
     image_size: int
+    control: str
     use_videos: bool
     repo_id: str
     shards: str
@@ -86,9 +93,10 @@ def run_job(job: Job) -> tuple[int, bool, int]:
     out = shard_dir(Path(job.shards), job.seed)
     if out.exists():
         shutil.rmtree(out)  # a shard that was being written when the last run died
-    key = (job.env, job.task, job.obs_type, job.image_size)
+    key = (job.env, job.task, job.obs_type, job.image_size, job.control)
     if key not in _WORKER_ENVS:  # one env per worker process: a robosuite build costs 2-5 s, an episode ~1 s
-        _WORKER_ENVS[key] = make_env(job.task, job.obs_type, job.image_size)
+        extra = {"control": job.control} if job.control != "ee" else {}
+        _WORKER_ENVS[key] = make_env(job.task, job.obs_type, job.image_size, **extra)
     ds, res = record_demos(
         lambda: _WORKER_ENVS[key],
         make_expert,
@@ -119,7 +127,7 @@ def _read_log(path: Path) -> dict[int, dict]:
     return out
 
 
-OPTION_KEYS = ("env", "task", "obs_type", "image_size", "seed", "repo_id", "use_videos")
+OPTION_KEYS = ("env", "task", "obs_type", "image_size", "control", "seed", "repo_id", "use_videos")
 
 
 def _options(args: argparse.Namespace) -> dict:
@@ -129,6 +137,7 @@ def _options(args: argparse.Namespace) -> dict:
         "task": args.task,
         "obs_type": args.obs_type,
         "image_size": args.image_size,
+        "control": getattr(args, "control", "ee"),
         "seed": args.seed,
         "repo_id": args.repo_id,
         "use_videos": not args.no_videos,
@@ -212,6 +221,7 @@ def run(args: argparse.Namespace) -> dict:
         task=args.task,
         obs_type=args.obs_type,
         image_size=args.image_size,
+        control=options["control"],
         use_videos=not args.no_videos,
         repo_id=args.repo_id,
         shards=str(shards),

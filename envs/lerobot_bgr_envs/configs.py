@@ -84,17 +84,22 @@ class BGRPointEnv(_PluginEnv):
         return {"num_blocked": self.num_blocked}
 
 
-def _franka_features(obs_type: str, env_state_dim: int, image_size: int) -> dict[str, PolicyFeature]:
-    from lerobot_bgr_envs.franka_env import IMAGE_SIZES, OBS_TYPES
+def _franka_features(
+    obs_type: str, env_state_dim: int, image_size: int, control: str = "ee"
+) -> dict[str, PolicyFeature]:
+    from lerobot_bgr_envs.franka_env import CONTROLS, IMAGE_SIZES, OBS_TYPES
     from lerobot_bgr_envs.robosuite_task import CAMERAS
 
     if obs_type not in OBS_TYPES:
         raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
     if image_size not in IMAGE_SIZES:
         raise ValueError(f"image_size {image_size} is not supported: use {IMAGE_SIZES.start}..{IMAGE_SIZES.stop - 1}")
+    if control not in CONTROLS:
+        raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")
+    dim = 8 if control == "joint" else 7  # [joints(7), gripper] or [pos(3), rotvec(3), gripper]
     feats = {
-        ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,)),
-        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(7,)),
+        ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(dim,)),
+        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(dim,)),
     }
     if obs_type != "pixels":
         feats["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(env_state_dim,))
@@ -125,6 +130,7 @@ class _FrankaEnv(_PluginEnv):
     fps: int = 20
     obs_type: str = "state"
     image_size: int = 84
+    control: str = "ee"  # "joint": absolute joint-position actions, joint-position state
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=_franka_features_map)
 
@@ -137,12 +143,16 @@ class _FrankaEnv(_PluginEnv):
     def _check_task_fields(self, env_cls) -> None:
         """Each task's own fields, checked at config time so a typo fails before any env worker starts."""
 
+    @property
+    def gym_kwargs(self) -> dict:
+        return {**super().gym_kwargs, "control": self.control}
+
     def __post_init__(self) -> None:
         env_cls = self._env_class()
         if self.task not in env_cls.TASKS:
             raise ValueError(f"unknown {self.type} task {self.task!r}; expected one of {env_cls.TASKS}")
         self._check_task_fields(env_cls)
-        self.features = _franka_features(self.obs_type, env_cls.ENV_STATE_DIM, self.image_size)
+        self.features = _franka_features(self.obs_type, env_cls.ENV_STATE_DIM, self.image_size, self.control)
 
 
 @EnvConfig.register_subclass("bgr_caddy")

@@ -26,6 +26,7 @@ from lerobot_bgr_envs.robosuite_task import CAMERAS, TABLE_OFFSET, FrankaTableTa
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)  # robosuite's per-build controller chatter
 
 OBS_TYPES = ("state", "pixels", "pixels_state")
+CONTROLS = ("ee", "joint")  # absolute end-effector targets, or absolute joint positions (+ gripper either way)
 IMAGE_SIZES = range(32, 257)
 R_REF = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # columns: tool x, y, z in world
 # Documented recovery geometry (RetractRecovery / BGRConfig defaults for these envs).
@@ -89,6 +90,8 @@ class FrankaGymEnv(gym.Env):
         render_mode: str | None = "rgb_array",
         cheap_render: bool = True,
         hold_steps: int = 3,
+        control: str = "ee",
+        relabel_joints: bool = False,
     ) -> None:
         if task not in self.TASKS:
             raise ValueError(f"unknown task variant {task!r} for {type(self).__name__}; expected one of {self.TASKS}")
@@ -102,19 +105,33 @@ class FrankaGymEnv(gym.Env):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         if hold_steps < 1:
             raise ValueError(f"hold_steps must be >= 1, got {hold_steps}")
+        if control not in CONTROLS:
+            raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")
+        if relabel_joints and control != "ee":
+            raise ValueError("relabel_joints records joint demos from the end-effector-controlled env (control='ee')")
         self.task, self.obs_type, self.image_size, self.render_mode = task, obs_type, image_size, render_mode
-        self.hold_steps = hold_steps
+        self.hold_steps, self.control, self.relabel_joints = hold_steps, control, relabel_joints
         self._rs: FrankaTableTask = self._make_task(
-            camera_size=image_size, use_camera_obs=obs_type != "state", cheap_render=cheap_render
+            camera_size=image_size, use_camera_obs=obs_type != "state", cheap_render=cheap_render, control=control
         )
-        spaces = {"agent_pos": gym.spaces.Box(-np.inf, np.inf, (7,), np.float32)}
+        joints = control == "joint" or relabel_joints  # the state (and actions) a joint policy sees
+        spaces = {"agent_pos": gym.spaces.Box(-np.inf, np.inf, (8 if joints else 7,), np.float32)}
         if obs_type != "pixels":
             spaces["environment_state"] = gym.spaces.Box(-np.inf, np.inf, (self.ENV_STATE_DIM,), np.float32)
         if obs_type != "state":
             img = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
             spaces["pixels"] = gym.spaces.Dict({cam: img for cam in CAMERAS})
         self.observation_space = gym.spaces.Dict(spaces)
-        self.action_space = gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        lo, hi = self._rs.joint_limits()
+        joint_space = gym.spaces.Box(
+            np.append(lo, -1.0).astype(np.float32), np.append(hi, 1.0).astype(np.float32), dtype=np.float32
+        )
+        ee_space = gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        self.action_space = joint_space if control == "joint" else ee_space
+        # relabel_joints: the expert drives end-effector targets, and each recorded step's action is the joint
+        # positions that step reached plus its gripper command (record_demos reads action_label)
+        self.label_space = joint_space if relabel_joints else self.action_space
+        self.action_label: np.ndarray | None = None
         self._raw: dict = {}
         self._held = 0
 
@@ -150,13 +167,19 @@ class FrankaGymEnv(gym.Env):
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
-        if action.shape != (7,):
-            raise ValueError(f"action must have shape (7,) = [pos(3), rotvec(3), gripper], got {action.shape}")
+        layout = "[joints(7), gripper]" if self.control == "joint" else "[pos(3), rotvec(3), gripper]"
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape} = {layout}, got {action.shape}")
         if not np.isfinite(action).all():
             raise ValueError(f"action contains NaN or inf: {action}")
-        clipped = np.clip(action, ACTION_LOW, ACTION_HIGH)
-        rs_action = np.concatenate([clipped[:3], tool_to_world_rotvec(clipped[3:6]), clipped[6:]])
+        clipped = np.clip(action, self.action_space.low, self.action_space.high)
+        if self.control == "joint":
+            rs_action = clipped
+        else:
+            rs_action = np.concatenate([clipped[:3], tool_to_world_rotvec(clipped[3:6]), clipped[6:]])
         self._raw = self._rs.step(rs_action)[0]
+        if self.relabel_joints:
+            self.action_label = np.append(self._rs.joint_positions(), clipped[6]).astype(np.float32)
         self._held = self._held + 1 if self._lifted() else 0
         info = self._info(clipped=not np.array_equal(clipped, action))
         return self._obs(), float(info["is_success"]), bool(info["is_success"]), False, info
@@ -179,8 +202,20 @@ class FrankaGymEnv(gym.Env):
         pos, mat = self._rs.controller_frame()
         return np.concatenate([pos, world_matrix_to_tool_rotvec(mat), [self._rs.gripper_width()]]).astype(np.float32)
 
+    @property
+    def action_names(self) -> list[str]:
+        """What each dim of the (recorded) actions is; the dataset keeps them."""
+        if self.control == "joint" or self.relabel_joints:
+            return [f"joint_{i}" for i in range(7)] + ["gripper"]
+        return ["x", "y", "z", "rx", "ry", "rz", "gripper"]
+
+    def joint_state(self) -> np.ndarray:
+        """``[joint positions(7), gripper width]``: the state of the joint-controlled variant."""
+        return np.append(self._rs.joint_positions(), self._rs.gripper_width()).astype(np.float32)
+
     def _obs(self) -> dict:
-        obs = {"agent_pos": self.eef_state()}
+        joints = self.control == "joint" or self.relabel_joints
+        obs = {"agent_pos": self.joint_state() if joints else self.eef_state()}
         if self.obs_type != "pixels":
             obs["environment_state"] = self._environment_state().astype(np.float32)
         if self.obs_type != "state":

@@ -183,6 +183,12 @@ class SimObjectLiftEnv(FrankaGymEnv):
         return {"object_id": self._rs.spec.id, "failure": bool(empty)}
 
 
-def make_env(task: str = "train", obs_type: str = "state", image_size: int = 84) -> SimObjectLiftEnv:
-    """The collection entry point (``lerobot-bgr collect --env bgr_objectlift``)."""
-    return SimObjectLiftEnv(task=task, obs_type=obs_type, image_size=image_size)
+def make_env(
+    task: str = "train", obs_type: str = "state", image_size: int = 84, control: str = "ee"
+) -> SimObjectLiftEnv:
+    """The collection entry point (``lerobot-bgr collect --env bgr_objectlift``); ``control="joint"`` records
+    demos for a joint-position policy: the expert drives end-effector targets and each step is labelled with
+    the joint positions it reached."""
+    if control == "joint":
+        return SimObjectLiftEnv(task=task, obs_type=obs_type, image_size=image_size, relabel_joints=True)
+    return SimObjectLiftEnv(task=task, obs_type=obs_type, image_size=image_size, control=control)

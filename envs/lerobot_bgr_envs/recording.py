@@ -27,11 +27,16 @@ def video_backend() -> str:
         return "pyav"
 
 
-def dataset_features(observation_space, action_dim: int, use_videos: bool = True) -> dict:
-    """LeRobot dataset features for an env with ``agent_pos`` / ``environment_state`` / ``pixels`` obs."""
+def dataset_features(
+    observation_space, action_dim: int, use_videos: bool = True, action_names: list[str] | None = None
+) -> dict:
+    """LeRobot dataset features for an env with ``agent_pos`` / ``environment_state`` / ``pixels`` obs.
+    ``action_names`` (one per action dim) tell a reader which dim is what, e.g. where the gripper is."""
+    if action_names is not None and len(action_names) != action_dim:
+        raise ValueError(f"{len(action_names)} action names for {action_dim}-D actions")
     feats = {
         OBS_STATE: {"dtype": "float32", "shape": observation_space["agent_pos"].shape, "names": None},
-        ACTION: {"dtype": "float32", "shape": (action_dim,), "names": None},
+        ACTION: {"dtype": "float32", "shape": (action_dim,), "names": action_names},
     }
     if "environment_state" in observation_space.spaces:
         feats[OBS_ENV_STATE] = {
@@ -81,7 +86,9 @@ def record_demos(
     """
     env = make_env()
     fps = fps or int(env.metadata.get("render_fps", 20))  # the env's control rate
-    features = dataset_features(env.observation_space, env.action_space.shape[0], use_videos)
+    # an env that relabels its actions (e.g. joint positions reached) declares their space as label_space
+    labels = getattr(env, "label_space", env.action_space)
+    features = dataset_features(env.observation_space, labels.shape[0], use_videos, getattr(env, "action_names", None))
     ds = LeRobotDataset.create(
         repo_id, fps=fps, features=features, root=root, use_videos=use_videos, video_backend=video_backend()
     )
@@ -95,6 +102,8 @@ def record_demos(
             action = expert.act()
             frames.append(obs_to_frame(obs) | {ACTION: action, "task": task})
             obs, _, terminated, truncated, info = env.step(action)
+            if labels is not env.action_space:
+                frames[-1][ACTION] = env.action_label
             if info["is_success"]:
                 success = True
                 break

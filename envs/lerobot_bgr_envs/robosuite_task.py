@@ -1,4 +1,5 @@
-"""The robosuite side shared by CaddyGrasp and SimObjectLift: a Panda at a table, absolute end-effector control.
+"""The robosuite side shared by CaddyGrasp and SimObjectLift: a Panda at a table, absolute end-effector control
+(or absolute joint positions, ``control="joint"``).
 
 :class:`FrankaTableTask` is a ``ManipulationEnv`` whose start state comes from outside (the gymnasium wrapper
 passes a seeded :class:`StartState` before each reset), so ``train`` and ``test`` variants of a task start
@@ -14,7 +15,7 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering (robosuite's default on Linux, made explicit)
 
-from robosuite.controllers import load_composite_controller_config  # noqa: E402
+from robosuite.controllers import load_composite_controller_config, load_part_controller_config  # noqa: E402
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
 from robosuite.models.arenas import TableArena  # noqa: E402
 from robosuite.models.tasks import ManipulationTask  # noqa: E402
@@ -31,6 +32,19 @@ def absolute_pose_controller() -> dict:
     arm["input_type"] = "absolute"
     arm["input_ref_frame"] = "world"
     return cfg
+
+
+def joint_position_controller() -> dict:
+    """BASIC composite controller with the arm on absolute joint-position targets (robosuite 1.5); kp 150 as the
+    end-effector controller, so a joint policy tracks its targets about as briskly."""
+    cfg = load_composite_controller_config(controller="BASIC", robot="Panda")
+    arm = load_part_controller_config(default_controller="JOINT_POSITION")
+    arm.update(input_type="absolute", kp=150, gripper=cfg["body_parts"]["right"]["gripper"])
+    cfg["body_parts"]["right"] = arm
+    return cfg
+
+
+CONTROLLERS = {"ee": absolute_pose_controller, "joint": joint_position_controller}
 
 
 def make_cheap(model: ManipulationTask) -> None:
@@ -60,12 +74,22 @@ class StartState:
 class FrankaTableTask(ManipulationEnv):
     """Panda + table; subclasses add objects in :meth:`_add_objects` and place them in :meth:`_place_objects`."""
 
-    def __init__(self, *, camera_size: int = 84, use_camera_obs: bool = False, cheap_render: bool = True, **kw):
+    def __init__(
+        self,
+        *,
+        camera_size: int = 84,
+        use_camera_obs: bool = False,
+        cheap_render: bool = True,
+        control: str = "ee",
+        **kw,
+    ):
+        if control not in CONTROLLERS:
+            raise ValueError(f"control must be one of {tuple(CONTROLLERS)}, got {control!r}")
         self.cheap_render = cheap_render
         self.start_state = StartState()
         super().__init__(
             robots="Panda",
-            controller_configs=absolute_pose_controller(),
+            controller_configs=CONTROLLERS[control](),
             gripper_types="default",
             initialization_noise=None,
             use_camera_obs=use_camera_obs,
@@ -153,6 +177,15 @@ class FrankaTableTask(ManipulationEnv):
         ctrl = self.robots[0].part_controllers["right"]
         site = self.sim.model.site_name2id(ctrl.ref_name)
         return self.sim.data.site_xpos[site].copy(), self.sim.data.site_xmat[site].reshape(3, 3).copy()
+
+    def joint_positions(self) -> np.ndarray:
+        robot = self.robots[0]
+        return self.sim.data.qpos[robot._ref_joint_pos_indexes].copy()
+
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        robot = self.robots[0]
+        ranges = self.sim.model.jnt_range[[self.sim.model.joint_name2id(j) for j in robot.robot_joints]]
+        return ranges[:, 0].copy(), ranges[:, 1].copy()
 
     def gripper_width(self) -> float:
         robot = self.robots[0]

@@ -12,8 +12,10 @@ Fields left at ``None`` are derived, so that the common conventions need no flag
   dim but the gripper for ``joint_position``; the state's position dims are the same indices;
 * rotation: ``(3, 6)`` for 7-D ``absolute_ee`` actions (``[xyz, axis-angle, gripper]``); the state's
   rotation: the same slice when the state starts with the same layout;
-* gripper: the last dim of 4-D (``[xyz, gripper]``) and 7-D end-effector actions; opened by -1 for
-  ``absolute_ee`` (robosuite's convention) and +1 for ``delta_ee`` (SO-101's ``grasp``, Fetch);
+* gripper: the action dim the dataset names ``gripper`` (or ``grasp``), else the last dim of 4-D
+  (``[xyz, gripper]``) and 7-D end-effector actions; opened by the command the demos start with (recorded by
+  the value head), else by -1 for ``absolute_ee`` (robosuite's convention) and +1 for ``delta_ee`` (SO-101's
+  ``grasp``, Fetch);
 * lift axis: the third position dim (z) when there are three;
 * home: the demos' mean start state (recorded by a value head trained by this plugin), else where the
   episode began.
@@ -67,13 +69,31 @@ class ActionSpaceConfig:
         if self.type != "delta_ee" and self.delta_scale != 1.0:
             raise ValueError(f"--policy.action_space.delta_scale is only for delta_ee actions, not {self.type}")
 
-    def build(self, action_dim: int, state_dim: int) -> ActionSpace:
-        """The core action space for ``action_dim``-D actions and a ``state_dim``-D ``state_key``."""
+    def build(
+        self,
+        action_dim: int,
+        state_dim: int,
+        action_names: list[str] | None = None,
+        start_action: list[float] | None = None,
+    ) -> ActionSpace:
+        """The core action space for ``action_dim``-D actions and a ``state_dim``-D ``state_key``.
+
+        ``action_names`` (the dataset's) and ``start_action`` (the demos' mean first action), where known,
+        refine the derived defaults: the gripper is the dim named like one, and it opens with the command the
+        demos start with."""
         self.validate()
         ee = self.type != "joint_position"
+        if action_names is not None and len(action_names) != action_dim:
+            action_names = None  # names of another layout: not a reliable guide
+        if start_action is not None and len(start_action) != action_dim:
+            start_action = None
         gripper = self.gripper_index
         if gripper is None:
-            gripper = action_dim - 1 if ee and action_dim in (4, 7) else -1
+            named = [i for i, n in enumerate(action_names or []) if "gripper" in n.lower() or "grasp" in n.lower()]
+            if len(named) == 1:
+                gripper = named[0]
+            else:
+                gripper = action_dim - 1 if ee and action_dim in (4, 7) else -1
         position = self.position_dims
         if position is None:
             position = tuple(range(min(3, action_dim))) if ee else tuple(d for d in range(action_dim) if d != gripper)
@@ -90,6 +110,8 @@ class ActionSpaceConfig:
         if lift is None:
             lift = 2 if ee and len(position) == 3 else -1
         gripper_open = self.gripper_open
+        if gripper_open is None and start_action is not None and gripper >= 0:
+            gripper_open = float(start_action[gripper])  # grippers start open
         if gripper_open is None:
             gripper_open = 1.0 if self.type == "delta_ee" else -1.0
         try:

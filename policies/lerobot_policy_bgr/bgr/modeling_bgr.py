@@ -111,7 +111,8 @@ class BGRPolicy(PreTrainedPolicy):
         cfg = self.config.action_space
         action_dim = int(self.base.config.output_features[ACTION].shape[0])
         state_dim = int(self.base.config.input_features[cfg.state_key].shape[0])
-        space = cfg.build(action_dim, state_dim)
+        vcfg = self.value.config
+        space = cfg.build(action_dim, state_dim, vcfg.action_names, vcfg.start_action_mean)
         if cfg.check_ranges:
             stats = self.base_sub.stats()
             check_ranges(space, stats.get(ACTION, {}), stats.get(cfg.state_key, {}), cfg.state_key)

@@ -70,8 +70,10 @@ class BGRValueConfig(PreTrainedConfig):
     episode_length_mean: float | None = None
     episode_length_median: float | None = None
     episode_length_by_task: dict[str, float] = field(default_factory=dict)
-    # the demos' mean first observation.state: the default home of a bgr recovery. Filled in by training.
-    start_state_mean: list[float] | None = None
+    # facts of the demos that bgr derives defaults from. Filled in by training.
+    start_state_mean: list[float] | None = None  # mean first observation.state: the recovery's home
+    start_action_mean: list[float] | None = None  # mean first action: e.g. what an open gripper is commanded
+    action_names: list[str] | None = None  # the dataset's names of the action dims: e.g. which is the gripper
 
     def __post_init__(self) -> None:
         super().__post_init__()

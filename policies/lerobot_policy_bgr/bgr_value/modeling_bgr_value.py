@@ -6,7 +6,7 @@ from collections import defaultdict
 import torch
 import torchvision
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
 from lerobot_bgr.progress import bin_centers, progress_to_bin, soft_bin_targets
@@ -63,8 +63,8 @@ def episode_tables(dataset_meta) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
 
 
 def episode_start_states(dataset_meta, key: str = OBS_STATE) -> Tensor | None:
-    """``[episodes, S]``: each episode's first ``key`` frame, read from the dataset's parquet files (only that
-    column); None where the dataset has no such feature or its data is not on disk (e.g. metadata only)."""
+    """``[episodes, D]``: each episode's first ``key`` frame (a state or the action), read from the dataset's
+    parquet files (only that column); None where the dataset has no such feature or its data is not on disk."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
@@ -139,8 +139,13 @@ class BGRValuePolicy(PreTrainedPolicy):
         self.config.episode_length_mean = float(statistics.fmean(lengths))
         self.config.episode_length_median = float(statistics.median(lengths))
         self.config.episode_length_by_task = {t: float(statistics.fmean(v)) for t, v in sorted(by_task.items())}
-        starts = episode_start_states(dataset_meta)
-        self.config.start_state_mean = None if starts is None else [float(x) for x in starts.mean(0)]
+        for key, field_name in ((OBS_STATE, "start_state_mean"), (ACTION, "start_action_mean")):
+            starts = episode_start_states(dataset_meta, key)
+            setattr(self.config, field_name, None if starts is None else [float(x) for x in starts.mean(0)])
+        names = (dataset_meta.features or {}).get(ACTION, {}).get("names")
+        if isinstance(names, dict):  # {"motors": [...]} in some LeRobot datasets
+            names = next(iter(names.values()), None)
+        self.config.action_names = [str(n) for n in names] if isinstance(names, list) else None
 
     # ----------------------------------------------------------------------------------------------- inputs
     def _check_keys(self, batch: dict[str, Tensor]) -> None:
