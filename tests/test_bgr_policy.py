@@ -303,6 +303,19 @@ def test_lerobot_eval_shows_each_config_error(ckpts, tmp_path, flag):
     assert "Couldn't instantiate class BGRConfig" not in res.stderr
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("flag", ["--policy.mode=foo", "--policy.action_space.type=velocity", "--policy.k=0"])
+def test_lerobot_train_shows_each_config_error(demos, ckpts, tmp_path, flag):
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=bgr",
+           f"--policy.base_policy_path={ckpts[0]}", f"--policy.value_policy_path={ckpts[1]}",
+           f"--dataset.repo_id={REPO}", f"--dataset.root={demos}", "--policy.device=cpu",
+           "--policy.push_to_hub=false", "--steps=1", "--num_workers=0", "--env_eval_freq=0",
+           f"--output_dir={tmp_path / 't'}", flag]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert res.returncode != 0
+    assert BAD_FLAGS[flag] in res.stderr, res.stderr[-2000:]
+
+
 def test_nan_observation_names_env_and_key(ckpts):
     policy, pre, _ = make_bgr(*ckpts)
     batch = obs_batch([[0.0, 0.0], [float("nan"), 0.0]])
