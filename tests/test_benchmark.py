@@ -137,7 +137,12 @@ def test_affordance_outcomes_assign_attempts_in_the_caddys_frame():
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "preset,keys", [("smoke", ["bgr_point/test"]), ("smoke_franka", ["bgr_caddy/test", "bgr_objectlift/adversarial"])]
+    "preset,keys",
+    [
+        ("smoke", ["bgr_point/test"]),
+        ("smoke_franka", ["bgr_caddy/test", "bgr_objectlift/adversarial"]),
+        ("smoke_peers", ["bgr_so101/test", "bgr_fetch/test"]),
+    ],
 )
 def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys):
     from lerobot_bgr.cli import main

@@ -62,6 +62,11 @@ def _walled_fetch_class():
     return WalledFetchPickAndPlace
 
 
+# bgr overrides for this task (BGRConfig fields): EE deltas in metres, the moved point first in the state (all
+# derived); the monitor looks back 8 steps, a fifth of an expert demo.
+BGR_GEOMETRY = {"action_space": {"type": "delta_ee"}, "k": 8}
+
+
 def _peer(task: str):
     if task == "test":
         return _walled_fetch_class()()

@@ -26,6 +26,9 @@ TASKS = {
     "bgr_objectlift": Task(
         "lerobot_bgr_envs.configs:BGRObjectLiftEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 400
     ),
+    # other projects' envs behind our wrappers (EE-delta actions); horizons of their registered ids
+    "bgr_so101": Task("lerobot_bgr_envs.configs:BGRSO101Env", "lerobot_bgr_envs.so101:BGR_GEOMETRY", 200),
+    "bgr_fetch": Task("lerobot_bgr_envs.configs:BGRFetchEnv", "lerobot_bgr_envs.fetch:BGR_GEOMETRY", 200),
 }
 
 
@@ -139,6 +142,17 @@ _POINT = Preset(
     value_args=_POINT_VALUE,
 )
 
+# the peer envs: train and the hidden wall, state-only policies sized as the Franka ones
+_PEERS = replace(
+    _FRANKA,
+    tasks={"bgr_so101": ("train", "test"), "bgr_fetch": ("train", "test")},
+    demos=200,
+    base_steps=3000,
+    value_steps=800,
+    model_seeds=(0,),
+    episodes=16,
+)
+
 PRESETS = {
     # plumbing only: minutes on a laptop CPU; the numbers mean nothing
     "smoke": replace(_POINT, tasks={"bgr_point": ("test",)}, demos=20, base_steps=40, value_steps=20, **_SMOKE),
@@ -153,6 +167,19 @@ PRESETS = {
         train_batch_size=8,
         **_SMOKE,
     ),
+    # the same plumbing on the peer envs (a CI test)
+    "smoke_peers": replace(
+        _PEERS,
+        tasks={"bgr_so101": ("test",), "bgr_fetch": ("test",)},
+        demos=6,
+        base_steps=10,
+        value_steps=10,
+        horizon=40,
+        train_batch_size=8,
+        **_SMOKE,
+    ),
+    # CPU-sized comparison on the peer envs (not run yet: its time and results are not measured)
+    "quick_peers": _PEERS,
     # CPU-sized comparison on PointGoals
     "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
     # CPU-sized comparison on the paper's simulated tasks (all five variants), one model seed; the end-to-end time
