@@ -37,6 +37,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_policy_bgr.bundle",
         "Bundle a trained diffusion base and bgr_value head into one bgr checkpoint (to evaluate, share or push)",
     ),
+    "check": (
+        "lerobot_policy_bgr.checkpoint_safety",
+        "Check a checkpoint (folder or hub id) the way loading it would, and name any file that would be refused",
+    ),
     "value-report": (
         "lerobot_policy_bgr.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",

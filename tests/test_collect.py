@@ -63,14 +63,38 @@ def test_collect_round_trip_with_video(tmp_path):
     assert not (tmp_path / "demos.shards").exists()
 
 
+PIXELS = ("--obs-type", "pixels_state", "--image-size", "32")
+
+
+def frames(root: Path) -> torch.Tensor:
+    """Every decoded camera frame, in dataset order."""
+    ds = LeRobotDataset("local/point", root=root)
+    return torch.stack([ds[i]["observation.images.top"] for i in range(len(ds))])
+
+
+def same_dataset(root: Path, reference: Path) -> None:
+    """The same rows, decoded frames and metadata as an uninterrupted collection."""
+    torch.testing.assert_close(torch.from_numpy(states(root)), torch.from_numpy(states(reference)))
+    ds, ref = (LeRobotDataset("local/point", root=r).meta for r in (root, reference))
+    if ref.video_keys:
+        torch.testing.assert_close(frames(root), frames(reference), atol=0, rtol=0)
+    assert ds.info == ref.info
+    assert list(ds.episodes["length"]) == list(ref.episodes["length"])
+    for key, stats in ref.stats.items():
+        for name, value in stats.items():
+            np.testing.assert_allclose(ds.stats[key][name], value, rtol=1e-6, atol=1e-8, err_msg=f"{key}/{name}")
+
+
 def test_killed_collection_resumes_without_loss_or_duplicates(tmp_path):
     reference = tmp_path / "reference"
-    assert subprocess.run(collect_cmd(reference, 6), capture_output=True, env=ENV, timeout=600).returncode == 0
+    res = subprocess.run(collect_cmd(reference, 6, 2, *PIXELS), capture_output=True, env=ENV, timeout=600)
+    assert res.returncode == 0
 
     root = tmp_path / "demos"
     proc = subprocess.Popen(
-        collect_cmd(root, 6), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, start_new_session=True
-    )
+        collect_cmd(root, 6, 2, *PIXELS), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV,
+        start_new_session=True,
+    )  # fmt: skip
     shards = tmp_path / "demos.shards"
     deadline = time.time() + 300
     while time.time() < deadline and len(list(shards.glob("seed-*/meta/episodes"))) < 2:
@@ -80,12 +104,12 @@ def test_killed_collection_resumes_without_loss_or_duplicates(tmp_path):
     finished = sorted(p.parent.parent.name for p in shards.glob("seed-*/meta/episodes"))
     assert finished and not (root / "meta" / "bgr_collect.json").exists()
 
-    res = subprocess.run(collect_cmd(root, 6), capture_output=True, text=True, timeout=600, env=ENV)
+    res = subprocess.run(collect_cmd(root, 6, 2, *PIXELS), capture_output=True, text=True, timeout=600, env=ENV)
     assert res.returncode == 0, res.stderr[-3000:]
     manifest = json.loads((root / "meta" / "bgr_collect.json").read_text())
     assert manifest["seeds"] == [0, 1, 2, 3, 4, 5]  # each seed once, in order
-    torch.testing.assert_close(torch.from_numpy(states(root)), torch.from_numpy(states(reference)))
-    again = subprocess.run(collect_cmd(root, 6), capture_output=True, text=True, timeout=600, env=ENV)
+    same_dataset(root, reference)
+    again = subprocess.run(collect_cmd(root, 6, 2, *PIXELS), capture_output=True, text=True, timeout=600, env=ENV)
     assert again.returncode == 0 and "nothing to do" in again.stdout
 
 
@@ -138,16 +162,16 @@ def test_a_rerun_with_other_options_is_refused_naming_them(tmp_path):
 
 def test_an_interrupted_aggregation_is_redone(tmp_path):
     reference = tmp_path / "reference"
-    assert run_collect(reference, 3).returncode == 0
+    assert run_collect(reference, 3, *PIXELS).returncode == 0
     root = tmp_path / "demos"
-    assert run_collect(root, 3, "--keep-shards").returncode == 0
+    assert run_collect(root, 3, "--keep-shards", *PIXELS).returncode == 0
     # what a kill during aggregation leaves: a partly written root without its manifest, all shards intact
     (root / "meta" / "bgr_collect.json").unlink()
     data = next((root / "data").rglob("*.parquet"))
     data.write_bytes(data.read_bytes()[:100])
-    res = run_collect(root, 3)
+    res = run_collect(root, 3, *PIXELS)
     assert res.returncode == 0, res.stderr[-2000:]
-    torch.testing.assert_close(torch.from_numpy(states(root)), torch.from_numpy(states(reference)))
+    same_dataset(root, reference)
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
@@ -172,4 +196,30 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
     assert finished and finished <= logged  # every finished episode was logged, so the rerun keeps it
     res = run_collect(root, 12, workers=2)
     assert res.returncode == 0, res.stderr[-2000:]
-    torch.testing.assert_close(torch.from_numpy(states(root)), torch.from_numpy(states(reference)))
+    same_dataset(root, reference)
+
+
+def test_a_read_only_root_is_refused_before_the_first_episode(tmp_path, monkeypatch):
+    """What a read-only mount does to file creation (as root, permission bits alone cannot make one here)."""
+    import tempfile
+
+    from lerobot_bgr import cli
+
+    real_mkstemp = tempfile.mkstemp
+    readonly = tmp_path / "mnt"
+    readonly.mkdir()
+
+    def mkstemp(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir).resolve().is_relative_to(readonly.resolve()):
+            raise OSError(30, "Read-only file system", str(dir))
+        return real_mkstemp(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    started = []
+    import lerobot_bgr_envs.collect as collect
+
+    monkeypatch.setattr(collect, "ProcessPoolExecutor", lambda *a, **k: started.append(1))
+    for root in (readonly, readonly / "new" / "demos"):
+        with pytest.raises(SystemExit, match=f"{readonly} is not writable"):
+            cli.main(["collect", "--env", "bgr_point", "--episodes", "2", "--root", str(root), "--repo-id", "local/p"])
+    assert not started and not list(readonly.iterdir())

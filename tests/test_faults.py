@@ -127,3 +127,22 @@ def test_bad_json_and_unknown_steps_are_named(copy):
     edit_json(copy / "value" / "policy_preprocessor.json", lambda d: d["steps"][0].update(registry_name="nope"))
     with pytest.raises(UnsafeCheckpointError, match=r"step 0: 'nope' is not a registered processor step"):
         BGRPolicy.from_pretrained(copy)
+
+
+def test_lerobot_bgr_check_names_what_lerobots_own_parser_does_not(copy, tmp_path):
+    """``lerobot-eval --policy.path`` parses config.json before any plugin code runs (its error names no file);
+    ``lerobot-bgr check`` names it, and passes the intact checkpoint and its sub-checkpoints."""
+    check = [sys.executable, "-m", "lerobot_bgr.cli", "check"]
+    ok = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert ok.returncode == 0 and "a bgr checkpoint" in ok.stdout, ok.stderr[-2000:]
+    ok = subprocess.run([*check, str(copy / "value")], capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert ok.returncode == 0 and "a bgr_value checkpoint" in ok.stdout
+    (copy / "config.json").write_text('{"type": "bgr", "k": 8,')
+    bad = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert bad.returncode != 0 and f"{copy / 'config.json'} is not valid JSON" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    shutil.copy(copy / "base" / "config.json", copy / "config.json")
+    shutil.rmtree(copy / "value")
+    edit_json(copy / "config.json", lambda d: d.update(type="bgr"))
+    bad = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert bad.returncode != 0 and "has no value/ sub-checkpoint" in bad.stderr

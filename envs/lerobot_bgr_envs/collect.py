@@ -17,6 +17,7 @@ import multiprocessing as mp
 import os
 import shutil
 import signal
+import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -179,9 +180,21 @@ def _check_root(root: Path, shards: Path, options: dict) -> dict | None:
                 f"those options, or remove it"
             )
     parent = root if root.exists() else next(p for p in root.parents if p.exists())
-    if not os.access(parent, os.W_OK):
+    if not is_writable(parent):
         raise SystemExit(f"--root {root}: {parent} is not writable")
     return None
+
+
+def is_writable(directory: Path) -> bool:
+    """Whether a file can be created in ``directory``: a real probe, since ``os.access`` says yes to root on a
+    read-only mount's permission bits and knows nothing of quotas or a full disk."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".bgr-write-probe-", dir=directory)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
 
 
 def _ignore_sigint() -> None:

@@ -164,3 +164,46 @@ def check_checkpoint(directory: str | Path, what: str, roots: list[Path] | None 
     for name in PROCESSOR_FILES:
         if (directory / name).exists() or (directory / name).is_symlink():
             check_processor_json(directory / name, roots, f"{what} processor")
+
+
+def check_bgr_checkpoint(directory: str | Path) -> None:
+    """A ``bgr`` checkpoint: its own files, then its ``base/`` and ``value/`` sub-checkpoints (both required)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"bgr checkpoint {directory} does not exist")
+    for sub in ("base", "value"):
+        if not (directory / sub).is_dir():
+            raise FileNotFoundError(f"bgr checkpoint {directory} has no {sub}/ sub-checkpoint")
+    roots = allowed_roots(directory)
+    check_checkpoint(directory, "bgr", roots)
+    for sub in ("base", "value"):
+        check_checkpoint(directory / sub, f"bgr {sub}", roots)
+
+
+def check_any_checkpoint(path: str, revision: str | None = None) -> str:
+    """Check a checkpoint folder or hub id as this plugin's loaders would, whatever its policy type; returns the
+    type. For a config LeRobot's own parser would choke on (``lerobot-eval --policy.path`` reads ``config.json``
+    before any plugin code runs, and its JSON error names no file), this names the file."""
+    local = Path(local_checkpoint(path, revision))
+    if not (local / "config.json").is_file():
+        raise FileNotFoundError(f"{path}: no config.json, so this is not a LeRobot policy checkpoint")
+    kind = _load_json(local / "config.json", "checkpoint config").get("type")
+    if kind == "bgr":
+        check_bgr_checkpoint(local)
+    else:
+        check_checkpoint(local, f"{kind or 'untyped'} checkpoint")
+    return str(kind)
+
+
+# ``lerobot-bgr check``
+def add_arguments(parser) -> None:
+    parser.add_argument("path", help="checkpoint folder or hub id (owner/name)")
+    parser.add_argument("--revision", default=None, help="hub revision (branch, tag or commit)")
+
+
+def run(args) -> None:
+    try:
+        kind = check_any_checkpoint(args.path, args.revision)
+    except (UnsafeCheckpointError, FileNotFoundError) as e:
+        raise SystemExit(f"refused: {e}") from None
+    print(f"{args.path}: a {kind} checkpoint; config, weights and processors pass the loading checks")

@@ -2,7 +2,6 @@
 
 import dataclasses
 import logging
-import os
 from pathlib import Path
 
 import torch
@@ -19,7 +18,7 @@ from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
-from lerobot_policy_bgr.checkpoint_safety import allowed_roots, check_checkpoint, local_checkpoint
+from lerobot_policy_bgr.checkpoint_safety import check_bgr_checkpoint, local_checkpoint
 
 
 class _RolloutState:
@@ -386,15 +385,7 @@ class BGRPolicy(PreTrainedPolicy):
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config: BGRConfig | None = None, **kwargs) -> "BGRPolicy":
         path = local_checkpoint(str(pretrained_name_or_path), kwargs.pop("revision", None))
-        if not os.path.isdir(path):
-            raise FileNotFoundError(f"bgr checkpoint {path} does not exist")
-        for sub in ("base", "value"):
-            if not (Path(path) / sub).is_dir():
-                raise FileNotFoundError(f"bgr checkpoint {path} has no {sub}/ sub-checkpoint")
-        roots = allowed_roots(Path(path))
-        check_checkpoint(path, "bgr", roots)  # its own config and processors; the sub-checkpoints below
-        for sub in ("base", "value"):
-            check_checkpoint(Path(path) / sub, f"bgr {sub}", roots)
+        check_bgr_checkpoint(path)  # its own config and processors, and both sub-checkpoints
         if config is None:
             config = BGRConfig.from_pretrained(path)
         config = dataclasses.replace(
