@@ -1,19 +1,28 @@
-"""Per-step cost of the ``bgr`` policy against the bare diffusion policy, measured in the same run.
+"""Per-step cost of the ``bgr`` policy against the bare diffusion policy, all settings in one run.
 
-    OMP_NUM_THREADS=1 python benchmarks/select_action_overhead.py [--steps 48] [--obs state|pixels]
+    OMP_NUM_THREADS=1 python benchmarks/select_action_overhead.py [--steps 32] [--out benchmarks/results/overhead]
 
-Sub-policies have random weights (timing does not depend on training) and are built on a few PointGoals
-demos: ``--obs state`` uses a state-only diffusion (UNet 64-128-256) and an MLP value head; ``--obs pixels``
-adds an 84x84 camera, one ResNet-18 (GroupNorm) per camera in both. DDIM with 10 steps (or
-``--scheduler DDPM``: 100), horizon 16, 8 executed actions per chunk. For 1 and 8 envs it times
-``select_action`` of the bare diffusion and of bgr before any failure (value head + monitor only, one chunk)
-and after failures (N chunks per boundary, N in 1, 3, 10), and splits bgr's time into value head, monitor,
-sampling and skew.
+Sub-policies have random weights (timing does not depend on training) and are built on a few PointGoals demos:
+``state`` is a state-only diffusion (UNet 64-128-256) with an MLP value head; ``pixels`` adds one 84x84 camera,
+one ResNet-18 (GroupNorm) in both the diffusion and the value head. Horizon 16, 8 executed actions per chunk, the
+base's sampler DDIM-10 and DDPM-100. For 1 and 8 envs it times ``select_action`` of the bare diffusion, then of
+bgr before any failure (value head + monitor, one chunk) and after failures (every env holds an avoidance point,
+so each chunk boundary samples N chunks per env; N = 1, 3, 10), for the cost options of
+``docs/decisions.md`` ("Cost per step"): ``value_stride`` (score every s-th step), a value head on 48x48
+images (``--policy.value.resize_shape``) and ``encode_once=false`` (today's repeated rows, for comparison).
+
+Per setting: mean, p95 and max ms per control step over all timed steps (chunk boundaries included: the spike
+the mean hides), the ratio of the means to the bare policy of the same obs / sampler / env count, measured in
+the same run, and bgr's time split into value head, monitor, sampling and skew. Writes ``overhead.json`` (every
+number, with the machine) and ``overhead.md`` (the table) to ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import platform
 import sys
 import tempfile
 import time
@@ -29,12 +38,13 @@ from point_policies import make_bgr, make_checkpoint, point_value_config, tiny_d
 from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert  # noqa: E402
 from lerobot_bgr_envs.recording import record_demos  # noqa: E402
 
+BUDGET_MS = 50.0  # one step of 20 Hz control
 
-def _obs(n: int, pixels: bool, rng) -> dict:
+
+def observations(n: int, pixels: bool, rng) -> dict:
     env = PointGoalsEnv(obs_type="pixels_state" if pixels else "state", image_size=84)
-    pos = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
     batch = {
-        "observation.state": torch.from_numpy(pos),
+        "observation.state": torch.from_numpy(rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)),
         "observation.environment_state": torch.from_numpy(np.repeat(env.goals.flatten()[None], n, 0)),
     }
     if pixels:
@@ -60,105 +70,174 @@ class Timers:
         setattr(obj, attr, timed)
 
 
-def time_steps(step_fn, steps: int, repeats: int = 3) -> float:
-    """Mean ms per step over ``steps`` steps (whole chunks), the best of ``repeats`` runs (less noise)."""
-    step_fn()  # warm-up (allocations, first chunk)
-    best = float("inf")
-    for _ in range(repeats):
+def time_steps(step_fn, steps: int, repeats: int) -> np.ndarray:
+    """Milliseconds of each of ``repeats x steps`` control steps, after one warm-up chunk."""
+    for _ in range(8):
+        step_fn()
+    out = []
+    for _ in range(repeats * steps):
         t0 = time.perf_counter()
-        for _ in range(steps):
-            step_fn()
-        best = min(best, (time.perf_counter() - t0) / steps * 1e3)
-    return best
+        step_fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return np.asarray(out)
+
+
+def summary(ms: np.ndarray) -> dict:
+    return {"mean": float(ms.mean()), "p95": float(np.percentile(ms, 95)), "max": float(ms.max())}
+
+
+# (label, N chunks after failure or None before any failure, bgr config overrides, value head overrides)
+SETTINGS = [
+    ("before failures", None, {}, {}),
+    ("before failures, value_stride=2", None, {"value_stride": 2}, {}),
+    ("before failures, value_stride=4", None, {"value_stride": 4}, {}),
+    ("before failures, value 48x48", None, {}, {"resize_shape": (48, 48)}),
+    ("before failures, value 48x48 + stride 4", None, {"value_stride": 4}, {"resize_shape": (48, 48)}),
+    ("after failure, N=1", 1, {}, {}),
+    ("after failure, N=3", 3, {}, {}),
+    ("after failure, N=10", 10, {}, {}),
+    ("after failure, N=10, rows repeated", 10, {"encode_once": False}, {}),
+    ("after failure, N=10, value_stride=4", 10, {"value_stride": 4}, {}),
+]
+STATE_SKIPS = ("48x48", "rows repeated")  # no camera: nothing to resize or encode
+
+
+def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict):
+    """Demos, and base / value checkpoints for one obs type and sampler (cached per value variant)."""
+    pixels = obs == "pixels"
+    root = tmp / f"demos_{obs}"
+    if not root.exists():
+        record_demos(
+            lambda: PointGoalsEnv(obs_type="pixels_state" if pixels else "state", image_size=84),
+            PointGoalsExpert, root, "local/point", range(4), use_videos=False,
+        )  # fmt: skip
+    base = tmp / f"base_{obs}_{scheduler}"
+    if not base.exists():
+        dcfg = tiny_diffusion_config()
+        dcfg.down_dims = (64, 128, 256)
+        dcfg.noise_scheduler_type = scheduler
+        dcfg.num_inference_steps = 10 if scheduler == "DDIM" else None
+        torch.manual_seed(0)
+        make_checkpoint(dcfg, root, base)
+    tag = "_".join(f"{k}{v}" for k, v in value_overrides.items()) or "plain"
+    value = tmp / f"value_{obs}_{tag}"
+    if not value.exists():
+        vcfg = point_value_config()
+        vcfg.value_inputs = "images" if pixels else "state"
+        for k, v in value_overrides.items():
+            setattr(vcfg, k, v)
+        torch.manual_seed(0)
+        make_checkpoint(vcfg, root, value)
+    return base, value
+
+
+def run(args) -> list[dict]:
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for obs in args.obs:
+            obs_type = "pixels_state" if obs == "pixels" else "state"
+            for scheduler in args.schedulers:
+                steps = args.steps if scheduler == "DDIM" else max(8, args.steps // 2)
+                base, _ = build(tmp, obs, scheduler, {})
+                from lerobot.configs.policies import PreTrainedConfig
+                from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+                from lerobot.policies.factory import make_pre_post_processors
+
+                bcfg = PreTrainedConfig.from_pretrained(base)
+                bare = DiffusionPolicy.from_pretrained(base, config=bcfg)
+                bare_pre, bare_post = make_pre_post_processors(bcfg, pretrained_path=str(base))
+                for num_envs in args.envs:
+                    batch = observations(num_envs, obs == "pixels", rng)
+
+                    def bare_step(batch=batch, bare=bare, bare_pre=bare_pre, bare_post=bare_post):
+                        with torch.inference_mode():
+                            bare_post(bare.select_action(bare_pre(dict(batch))))
+
+                    bare.reset()
+                    t_bare = summary(time_steps(bare_step, steps, args.repeats))
+                    common = {"obs": obs, "sampler": f"{scheduler}-{10 if scheduler == 'DDIM' else 100}",
+                              "envs": num_envs, "threads": args.threads}  # fmt: skip
+                    rows.append(common | {"setting": "bare diffusion", "ms": t_bare, "x_bare": 1.0, "split": {}})
+                    print(line(rows[-1]), flush=True)
+                    for label, n, overrides, value_overrides in SETTINGS:
+                        if obs == "state" and any(s in label for s in STATE_SKIPS):
+                            continue
+                        if scheduler == "DDPM" and ("stride=2" in label or "48x48 +" in label or "N=3" in label):
+                            continue  # DDPM-100: the main rows only (each step of it is slow here)
+                        _, value = build(tmp, obs, scheduler, value_overrides)
+                        policy, pre, post = make_bgr(
+                            base, value, mode="bgr", num_samples=n or 1,
+                            env_kwargs={"obs_type": obs_type, "image_size": 84}, **overrides,
+                        )  # fmt: skip
+                        policy.eval()
+
+                        def step(policy=policy, pre=pre, post=post, batch=batch):
+                            with torch.inference_mode():
+                                post(policy.select_action(pre(dict(batch))))
+
+                        step()  # builds the per-env state
+                        timers = Timers()
+                        timers.wrap(policy, "_value_distribution", "value")
+                        timers.wrap(policy, "sample_chunks", "sample")
+                        timers.wrap(policy.controller, "observe", "monitor")
+                        timers.wrap(policy.controller, "choose", "skew")
+                        policy.controller.trigger.progress_ratio = 1e-9  # do the monitor's work, never trigger
+                        if n is not None:
+                            with torch.inference_mode():  # the rollout state was made under inference mode
+                                policy.controller.memory.add(torch.arange(num_envs), torch.full((num_envs, 2), 0.4))
+                        ms = time_steps(step, steps, args.repeats)
+                        timed = len(ms) + 8
+                        split = {k: v / timed * 1e3 for k, v in timers.total.items()}
+                        row = common | {"setting": label, "ms": summary(ms), "split": split}
+                        row["x_bare"] = row["ms"]["mean"] / t_bare["mean"]
+                        rows.append(row)
+                        print(line(row), flush=True)
+    return rows
+
+
+def line(row: dict) -> str:
+    ms, sp = row["ms"], row["split"]
+    keys = ("value", "monitor", "sample", "skew")
+    split = " | ".join(f"{sp.get(k, 0):.2f}" for k in keys) if sp else " | ".join("–" for _ in keys)
+    return (
+        f"| {row['obs']} | {row['sampler']} | {row['envs']} | {row['setting']} | {ms['mean']:.2f} | {ms['p95']:.2f} | "
+        f"{ms['max']:.1f} | {row['x_bare']:.2f}× | {split} |"
+    )
+
+
+HEADER = (
+    "| obs | sampler | envs | setting | mean ms | p95 ms | max ms | × bare | value | monitor | sampling | skew |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|"
+)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=48, help="timed control steps per setting (a multiple of 8)")
-    ap.add_argument("--obs", choices=["state", "pixels"], default="state")
-    ap.add_argument(
-        "--scheduler",
-        choices=["DDIM", "DDPM"],
-        default="DDIM",
-        help="DDIM with 10 steps, or LeRobot's default DDPM with 100 (the paper's setting)",
-    )
+    ap.add_argument("--steps", type=int, default=32, help="timed control steps per repeat (a multiple of 8)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--obs", nargs="+", choices=["state", "pixels"], default=["state", "pixels"])
+    ap.add_argument("--schedulers", nargs="+", choices=["DDIM", "DDPM"], default=["DDIM", "DDPM"])
+    ap.add_argument("--envs", nargs="+", type=int, default=[1, 8])
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (the standing measurement: 1)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for overhead.json and overhead.md")
     args = ap.parse_args()
-    torch.set_num_threads(1)
-    pixels = args.obs == "pixels"
-    rng = np.random.default_rng(0)
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp) / "demos"
-        obs_type = "pixels_state" if pixels else "state"
-        record_demos(
-            lambda: PointGoalsEnv(obs_type=obs_type, image_size=84),
-            PointGoalsExpert,
-            root,
-            "local/point",
-            range(4),
-            use_videos=False,
+    print(f"torch {torch.__version__}, {args.threads} thread(s), {args.steps} x {args.repeats} steps per setting "
+          f"(DDPM: half), 8 actions per chunk; per-step budget of 20 Hz control: {BUDGET_MS:.0f} ms")  # fmt: skip
+    print(HEADER)
+    t0 = time.time()
+    rows = run(args)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                   "cpus": os.cpu_count(), "torch": torch.__version__, "threads": args.threads}  # fmt: skip
+        cmd = "OMP_NUM_THREADS=1 python benchmarks/select_action_overhead.py " + " ".join(sys.argv[1:])
+        (args.out / "overhead.json").write_text(
+            json.dumps({"command": cmd, "machine": machine, "seconds": time.time() - t0, "rows": rows}, indent=1)
         )
-        dcfg = tiny_diffusion_config()
-        dcfg.down_dims = (64, 128, 256)
-        dcfg.noise_scheduler_type = args.scheduler
-        dcfg.num_inference_steps = 10 if args.scheduler == "DDIM" else None
-        vcfg = point_value_config()
-        vcfg.value_inputs = "images" if pixels else "state"
-        base = make_checkpoint(dcfg, root, Path(tmp) / "base")
-        value = make_checkpoint(vcfg, root, Path(tmp) / "value")
-        from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-        from lerobot.policies.factory import make_pre_post_processors
-
-        bcfg = PreTrainedConfig.from_pretrained(base)
-        bare = DiffusionPolicy.from_pretrained(base, config=bcfg)
-        bare_pre, bare_post = make_pre_post_processors(bcfg, pretrained_path=str(base))
-
-        steps = "DDIM-10" if args.scheduler == "DDIM" else "DDPM-100"
-        print(
-            f"obs={args.obs}, torch {torch.__version__}, 1 thread, {args.steps} steps per setting, {steps}, "
-            f"8 actions per chunk"
-        )
-        print(
-            f"{'envs':>4} {'setting':>23} | {'ms/step':>8} {'x bare':>7} | {'value':>6} {'monitor':>7} "
-            f"{'sample':>7} {'skew':>6} (ms/step)"
-        )
-        for num_envs in (1, 8):
-            batch = _obs(num_envs, pixels, rng)
-
-            def bare_step(batch=batch):
-                with torch.inference_mode():
-                    bare_post(bare.select_action(bare_pre(dict(batch))))
-
-            bare.reset()
-            t_bare = time_steps(bare_step, args.steps)
-            print(f"{num_envs:>4} {'bare diffusion':>23} | {t_bare:8.2f} {1.0:7.2f} |")
-            settings = [("bgr, before failures", 1, False)] + [(f"bgr, after fail, N={n}", n, True) for n in (1, 3, 10)]
-            for label, n, failed in settings:
-                policy, pre, post = make_bgr(
-                    base, value, mode="bgr", num_samples=n, env_kwargs={"obs_type": obs_type, "image_size": 84}
-                )
-                policy.eval()
-
-                def step(policy=policy, pre=pre, post=post, batch=batch):
-                    with torch.inference_mode():
-                        post(policy.select_action(pre(dict(batch))))
-
-                step()  # builds the per-env state
-                timers = Timers()
-                timers.wrap(policy, "_value_distribution", "value")
-                timers.wrap(policy, "sample_chunks", "sample")
-                timers.wrap(policy.controller, "observe", "monitor")
-                timers.wrap(policy.controller, "choose", "skew")
-                policy.controller.trigger.progress_ratio = 1e-9  # do the monitor's work, never trigger
-                if failed:
-                    with torch.inference_mode():  # the rollout state was made under inference mode
-                        policy.controller.memory.add(torch.arange(num_envs), torch.full((num_envs, 2), 0.4))
-                t = time_steps(step, args.steps)
-                per = {k: v / (3 * args.steps + 1) * 1e3 for k, v in timers.total.items()}  # mean over all runs
-                print(
-                    f"{num_envs:>4} {label:>23} | {t:8.2f} {t / t_bare:7.2f} | {per.get('value', 0):6.2f} "
-                    f"{per.get('monitor', 0):7.2f} {per.get('sample', 0):7.2f} {per.get('skew', 0):6.2f}"
-                )
+        (args.out / "overhead.md").write_text(f"`{cmd}`\n\n{HEADER}\n" + "\n".join(line(r) for r in rows) + "\n")
 
 
 if __name__ == "__main__":

@@ -109,6 +109,21 @@ class BGRController:
         return isinstance(self.trigger, ProgressMonitor)
 
     @property
+    def values_due(self) -> Tensor:
+        """``[num_envs]`` bool: whose value distribution :meth:`observe` reads at the coming step.
+
+        All envs every step, unless the monitor scores every ``stride``-th step only; the envs' phases are
+        staggered (env ``i`` at steps ``t`` with ``(t + i) % stride == 0``), so a vectorised rollout scores
+        about ``num_envs / stride`` envs per step rather than all of them every ``stride`` steps.
+        """
+        if not self.needs_values:
+            return torch.zeros(self.num_envs, dtype=torch.bool)
+        stride = self.trigger.stride
+        if stride == 1:
+            return torch.ones(self.num_envs, dtype=torch.bool)
+        return (self._step + torch.arange(self.num_envs)) % stride == 0
+
+    @property
     def recovering(self) -> Tensor:
         if self.recovery is None:
             return torch.zeros(self.num_envs, dtype=torch.bool)
@@ -130,7 +145,8 @@ class BGRController:
     def observe(self, value_probs: Tensor | None, avoid_points: Tensor, *recovery_inputs: Tensor | None) -> Tensor:
         """Lines 6-10 for one control step of every env; returns ``[num_envs]`` bool, triggered now.
 
-        Envs that are recovering or out of recovery budget are not judged. On a trigger the env's
+        Envs that are recovering, out of recovery budget or not due a value (:attr:`values_due`) are not
+        judged; only the judged envs' rows of ``value_probs`` are read. On a trigger the env's
         avoidance point is stored (full BGR only) and its recovery is started with the triggered envs' rows
         of ``recovery_inputs`` (per-env tensors, ``None`` passed on as is): for
         :class:`~lerobot_bgr.recovery.RetractRecovery` the end-effector position, rotation and gripper state;
@@ -139,11 +155,16 @@ class BGRController:
         triggered = torch.zeros(self.num_envs, dtype=torch.bool)
         if self.trigger is not None:
             judged = ~self.recovering
+            if self.needs_values:
+                judged &= self.values_due
             if self.max_recoveries is not None:
                 judged &= self.recoveries < self.max_recoveries
             if self.needs_values and value_probs is None:
-                raise ValueError("this controller's trigger is a ProgressMonitor: value_probs is required")
-            triggered = self.trigger.update(value_probs, active=judged).cpu()
+                if judged.any():
+                    raise ValueError("this controller's trigger is a ProgressMonitor: value_probs is required")
+                self.trigger.idle()
+            else:
+                triggered = self.trigger.update(value_probs, active=judged).cpu()
             ids = triggered.nonzero().flatten()
             if ids.numel():
                 if self.skew:

@@ -39,6 +39,12 @@ class ProgressMonitor:
 
     ``expected_progress_per_step`` is a float or a tensor of one value per env (e.g. per-task demo length).
     ``progress_ratio`` scales the threshold; the paper uses 1.
+
+    ``stride`` (beyond the paper, default 1 = the paper): the caller scores an env only every ``stride``-th
+    step (e.g. to keep an image value head within the control rate) and calls :meth:`update` for it only
+    then. The test still compares values ``k`` steps apart — the ring buffer holds ``k / stride + 1``
+    updates, so ``k`` must be a multiple of ``stride`` — and the threshold is unchanged; a shortfall is
+    seen up to ``stride - 1`` steps later.
     """
 
     def __init__(
@@ -49,6 +55,7 @@ class ProgressMonitor:
         num_envs: int = 1,
         progress_ratio: float = 1.0,
         num_bins: int | None = None,
+        stride: int = 1,
     ) -> None:
         if expected_progress_per_step is None:
             raise ValueError(
@@ -56,6 +63,8 @@ class ProgressMonitor:
             )
         if not isinstance(k, int) or k < 1:
             raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        if not isinstance(stride, int) or stride < 1 or k % stride:
+            raise ValueError(f"stride must be an integer >= 1 that divides k={k}, got {stride!r}")
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if not math.isfinite(n_std) or n_std < 0:
@@ -71,12 +80,14 @@ class ProgressMonitor:
         if torch.isnan(rate).any() or (rate <= 0).any() or (rate > 1).any():
             raise ValueError(f"expected_progress_per_step must lie in (0, 1], got {rate.tolist()}")
         self.k = k
+        self.stride = stride
+        self.span = k // stride  # updates between the two values the test compares
         self.n_std = float(n_std)
         self.num_envs = num_envs
         self.progress_ratio = float(progress_ratio)
         self.expected_progress_per_step = rate.expand(num_envs).clone()
         self.num_bins = num_bins
-        self._history: Tensor | None = None  # [num_envs, k + 1, B], allocated on first update
+        self._history: Tensor | None = None  # [num_envs, span + 1, B], allocated on first update
         self._count = torch.zeros(num_envs, dtype=torch.long)
         self.last_upper_bound = torch.full((num_envs,), float("nan"))
         self.last_value_mean = torch.full((num_envs,), float("nan"))
@@ -102,9 +113,8 @@ class ProgressMonitor:
             raise ValueError(f"p holds {p.shape[0]} envs, the monitor was built for num_envs={self.num_envs}")
         if self.num_bins is not None and p.shape[1] != self.num_bins:
             raise ValueError(f"p has {p.shape[1]} bins, the monitor expects num_bins={self.num_bins}")
-        validate_distribution(p, "p")
         if self._history is None or self._history.device != p.device or self._history.dtype != p.dtype:
-            self._history = torch.zeros(self.num_envs, self.k + 1, p.shape[1], dtype=p.dtype, device=p.device)
+            self._history = torch.zeros(self.num_envs, self.span + 1, p.shape[1], dtype=p.dtype, device=p.device)
             self._count = self._count.to(p.device)
             self.last_upper_bound = self.last_upper_bound.to(p.device)
             self.last_value_mean = self.last_value_mean.to(p.device)
@@ -121,23 +131,29 @@ class ProgressMonitor:
         self.last_upper_bound[~active] = float("nan")
         self.last_value_mean[~active] = float("nan")
         envs = active.nonzero().flatten()
-        slots = self._count[envs] % (self.k + 1)
+        validate_distribution(p[envs], "p")  # rows of envs not judged now are not read (e.g. not scored)
+        slots = self._count[envs] % (self.span + 1)
         self._history[envs, slots] = p[envs]
         self._count[envs] += 1
         centers = bin_centers(p.shape[1], p.dtype, p.device)
         self.last_value_mean[envs] = (p[envs] @ centers).to(self.last_value_mean.dtype)
 
-        ready = active & (self._count > self.k)
+        ready = active & (self._count > self.span)
         triggered = torch.zeros(self.num_envs, dtype=torch.bool, device=p.device)
         self.last_upper_bound[active] = float("nan")
         if ready.any():
             r = ready.nonzero().flatten()
-            past = self._history[r, self._count[r] % (self.k + 1)]
+            past = self._history[r, self._count[r] % (self.span + 1)]
             ub = _upper_bound(p[r], past, self.n_std)  # p was validated above; history holds validated rows
             self.last_upper_bound[r] = ub.to(self.last_upper_bound.dtype)
             triggered[r] = ub < self.threshold.to(p.device)[r].to(ub.dtype)
         self._count[triggered] = 0
         return triggered
+
+    def idle(self) -> None:
+        """A step on which no env is scored (all recovering, or none due a value): telemetry reads NaN."""
+        self.last_upper_bound[:] = float("nan")
+        self.last_value_mean[:] = float("nan")
 
     def reset(self, env_ids=None) -> None:
         """Forget the history of the given envs (all when ``None``): a new episode or attempt begins."""

@@ -88,10 +88,42 @@ def test_trigger_matches_brute_force_reference(k, stream, n_std):
         assert got == want
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from([(4, 2), (6, 3), (8, 4), (4, 4)]), st.lists(st.floats(0, 1), min_size=1, max_size=40))
+def test_strided_trigger_matches_brute_force_reference(k_stride, stream):
+    """With ``stride`` s the caller scores every s-th step; the test compares values k steps apart (k/s
+    updates), against the threshold of k steps. Reference: the rule by hand on the scored steps."""
+    k, stride = k_stride
+    rate, n_std = 0.02, 1.0
+    m = ProgressMonitor(expected_progress_per_step=rate, k=k, n_std=n_std, stride=stride)
+    attempt = []  # (step, distribution) of the attempt's scored steps
+    for t, x in enumerate(stream):
+        if t % stride:
+            continue
+        p = gaussian_bins([x], 2.0)
+        got = bool(m.update(p)[0])
+        attempt.append((t, p))
+        past = [q for s, q in attempt if s == t - k]
+        want = bool(past) and bool(progress_upper_bound(p, past[0], n_std)[0] < k * rate)
+        if want:
+            attempt = []
+        assert got == want
+
+
+def test_rows_of_envs_not_judged_are_not_read():
+    m = ProgressMonitor(expected_progress_per_step=0.01, k=2, num_envs=2)
+    p = gaussian_bins([0.1, 0.2])
+    p[1] = float("nan")  # env 1 is not scored at this step
+    m.update(p, active=torch.tensor([True, False]))
+    assert torch.isnan(m.last_value_mean[1]) and not torch.isnan(m.last_value_mean[0])
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
         ({"k": 0}, "k must"),
+        ({"k": 10, "stride": 3}, "divides k=10"),
+        ({"stride": 0}, "stride must"),
         ({"num_envs": 0}, "num_envs"),
         ({"expected_progress_per_step": 0.0}, r"\(0, 1\]"),
         ({"expected_progress_per_step": [0.1, 0.1, 0.1], "num_envs": 2}, "one value per env"),

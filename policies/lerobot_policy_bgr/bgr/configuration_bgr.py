@@ -76,9 +76,16 @@ class BGRConfig(PreTrainedConfig):
 
     mode: str = "bgr"
     num_samples: int = 10
+    # encode each env's observations once and share the encoding among its num_samples candidates (the same
+    # chunks as repeating the observation; False samples the repeated rows, e.g. to compare)
+    encode_once: bool = True
     k: int = 20
     n_std: float = 2.0
     progress_ratio: float = 1.0
+    # score each env's observation every value_stride-th step only (1: every step, the paper); the test still
+    # compares values k steps apart (k must be a multiple), so a shortfall is seen up to value_stride - 1 steps
+    # later, for 1 / value_stride of the value head's cost (docs/decisions.md, "Cost per step")
+    value_stride: int = 1
     expected_progress_per_step: float | None = None  # None: 1 / mean demo length, recorded by the value head
     num_bins: int = DEFAULT_NUM_BINS
     interval_steps: int | None = None  # None: mean demo length + interval_buffer (the paper's tuning)
@@ -171,6 +178,10 @@ class BGRConfig(PreTrainedConfig):
             raise ValueError(f"--policy.num_samples must be >= 1, got {self.num_samples}")
         if self.k < 1:
             raise ValueError(f"--policy.k must be >= 1, got {self.k}")
+        if self.value_stride < 1 or self.k % self.value_stride:
+            raise ValueError(
+                f"--policy.value_stride must be >= 1 and divide --policy.k={self.k}, got {self.value_stride}"
+            )
         if not (math.isfinite(self.n_std) and self.n_std >= 0):
             raise ValueError(f"--policy.n_std must be a finite number >= 0, got {self.n_std}")
         if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):

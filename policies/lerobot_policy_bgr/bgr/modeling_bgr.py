@@ -17,6 +17,7 @@ from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
+from lerobot_policy_bgr.bgr.sampling import generate_chunks
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
 from lerobot_policy_bgr.checkpoint_safety import check_bgr_checkpoint, local_checkpoint
 
@@ -127,6 +128,7 @@ class BGRPolicy(PreTrainedPolicy):
             "n_std": cfg.n_std,
             "progress_ratio": cfg.progress_ratio,
             "num_bins": cfg.num_bins,
+            "stride": cfg.value_stride,
         }
 
     def home_position(self, space: ActionSpace) -> Tensor | None:
@@ -281,6 +283,28 @@ class BGRPolicy(PreTrainedPolicy):
                 if bad.any():
                     raise ValueError(f"observation {key} of env {bad.nonzero().flatten().tolist()} is NaN or inf")
 
+    def _values_due(self, batch: dict[str, Tensor], due: Tensor) -> Tensor | None:
+        """``[num_envs, B]`` value distributions of the envs the monitor scores now (all with
+        ``record_values``); the other rows are NaN and never read. None where no env is due."""
+        if self.config.record_values:
+            return self._value_distribution(batch)
+        if not due.any():
+            return None
+        if due.all():
+            return self._value_distribution(batch)
+        rows, n = due.nonzero().flatten(), due.numel()
+        sub = {}
+        for key, v in batch.items():  # per-env entries (tensors, task strings) for the due rows only
+            if isinstance(v, Tensor) and v.ndim and v.shape[0] == n:
+                sub[key] = v[rows.to(v.device)]
+            elif isinstance(v, list | tuple) and len(v) == n:
+                sub[key] = [v[i] for i in rows.tolist()]
+            else:
+                sub[key] = v
+        probs = torch.full((due.numel(), self.config.num_bins), float("nan"))
+        probs[rows] = self._value_distribution(sub)
+        return probs
+
     def _value_distribution(self, batch: dict[str, Tensor]) -> Tensor:
         probs = self.value.predict_value_distribution(self.value_sub.preprocessor(dict(batch)))
         bad = ~torch.isfinite(probs).all(-1)
@@ -298,10 +322,9 @@ class BGRPolicy(PreTrainedPolicy):
         ``noise`` (``[sum(counts), horizon, A]``) fixes the initial diffusion noise, e.g. to compare with
         per-env calls; by default every row draws its own.
         """
-        st = self._state
         rows = torch.repeat_interleave(env_ids, counts)
-        cond = {k: h[rows.to(h.device)] for k, h in st.history.items()}
-        actions = self.base.predict_action_chunk(cond, noise=noise)  # normalised [R, n_action_steps, A]
+        # normalised [R, n_action_steps, A]; each env's observations encoded once for all its candidates
+        actions = generate_chunks(self.base, self._state.history, env_ids, counts, noise, self.config.encode_once)
         chunks = self.base_sub.postprocessor(actions).cpu()
         bad = ~torch.isfinite(chunks.flatten(1)).all(-1)
         if bad.any():
@@ -318,7 +341,7 @@ class BGRPolicy(PreTrainedPolicy):
         st, cfg = self._state, self.config
         self._check_finite(batch)
         st.push_history(self._base_inputs(batch))
-        probs = self._value_distribution(batch) if st.controller.needs_values or cfg.record_values else None
+        probs = self._values_due(batch, st.controller.values_due)
         if cfg.record_values:
             st.value_probs.append(probs)
         state = batch[cfg.action_space.state_key].cpu().float()

@@ -1,0 +1,63 @@
+"""Drawing N candidate chunks per env from a LeRobot diffusion policy: encode each observation once.
+
+BGR samples N chunks for an env that has failed before (Algorithm 1, line 3). All N share the env's observation
+history, so the base's observation encoding — for a camera policy a ResNet pass per camera and history frame,
+usually the dearer half of a sample — is the same for each of them. Only the initial noise and the denoising loop
+differ. :func:`generate_chunks` therefore computes the global conditioning once per env and repeats it to the
+env's N rows; with the same noise the chunks equal those of repeating the observation N times (eval mode has no
+random crop or dropout; ``tests/test_sampling.py``).
+
+It relies on two methods of LeRobot 0.6.1's ``DiffusionModel`` (``_prepare_global_conditioning`` and
+``conditional_sample``, the two halves of its ``generate_actions``); a base without them (another LeRobot
+version, another diffusion-style policy) is sampled through its public ``predict_action_chunk`` on repeated rows.
+"""
+
+from __future__ import annotations
+
+import torch
+from lerobot.utils.constants import OBS_IMAGES
+from torch import Tensor
+
+
+def splits_encoding(base) -> bool:
+    """Whether ``base`` exposes the two halves of LeRobot's diffusion sampler that encode-once needs."""
+    model = getattr(base, "diffusion", None)
+    return callable(getattr(model, "_prepare_global_conditioning", None)) and callable(
+        getattr(model, "conditional_sample", None)
+    )
+
+
+def _as_model_batch(base, cond: dict[str, Tensor]) -> dict[str, Tensor]:
+    """What ``DiffusionPolicy.predict_action_chunk`` hands its model for a batch of observation histories."""
+    batch = dict(cond)
+    if base.config.image_features:
+        batch[OBS_IMAGES] = torch.stack([batch[key] for key in base.config.image_features], dim=-4)
+    return batch
+
+
+def generate_chunks(
+    base,
+    history: dict[str, Tensor],
+    env_ids: Tensor,
+    counts: Tensor,
+    noise: Tensor | None = None,
+    encode_once: bool = True,
+) -> Tensor:
+    """``counts[i]`` normalised chunks for env ``env_ids[i]`` in one denoising call: ``[sum(counts), T, A]``.
+
+    ``history[key]`` is ``[num_envs, n_obs_steps, ...]`` (normalised base inputs); ``noise`` fixes the initial
+    noise (``[sum(counts), horizon, A]``). ``encode_once=False`` repeats each env's history ``counts[i]`` times
+    and samples through ``predict_action_chunk`` — the reference the fast path must equal.
+    """
+    env_ids = env_ids.long()
+    counts = counts.long()
+    if not encode_once or not splits_encoding(base):
+        rows = torch.repeat_interleave(env_ids, counts)
+        return base.predict_action_chunk({k: h[rows.to(h.device)] for k, h in history.items()}, noise=noise)
+    model = base.diffusion
+    cond = {k: h[env_ids.to(h.device)] for k, h in history.items()}
+    global_cond = model._prepare_global_conditioning(_as_model_batch(base, cond))  # [num listed envs, D]
+    global_cond = torch.repeat_interleave(global_cond, counts.to(global_cond.device), dim=0)
+    sample = model.conditional_sample(int(counts.sum()), global_cond=global_cond, noise=noise)
+    start = base.config.n_obs_steps - 1
+    return sample[:, start : start + base.config.n_action_steps]

@@ -1,0 +1,113 @@
+"""Encode once, denoise N times (``lerobot_policy_bgr.bgr.sampling``): the same chunks as repeating each env's
+observation N times, with each observation encoded once."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from point_policies import REPO, make_bgr, make_checkpoint, point_value_config, tiny_diffusion_config
+
+from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
+from lerobot_bgr_envs.recording import record_demos
+from lerobot_policy_bgr.bgr.sampling import generate_chunks, splits_encoding
+
+
+@pytest.fixture(scope="module", params=["state", "pixels_state"])
+def policy(request, tmp_path_factory):
+    """A bgr policy over an untrained point base that reads the state, or also a 32x32 camera."""
+    tmp = tmp_path_factory.mktemp(request.param)
+    record_demos(
+        lambda: PointGoalsEnv(obs_type=request.param, image_size=32), PointGoalsExpert, tmp / "demos", REPO,
+        range(4), use_videos=False,
+    )  # fmt: skip
+    base = make_checkpoint(tiny_diffusion_config(), tmp / "demos", tmp / "base")
+    value = make_checkpoint(point_value_config(), tmp / "demos", tmp / "value")
+    policy, pre, _ = make_bgr(base, value, env_kwargs={"obs_type": request.param, "image_size": 32})
+    rng = np.random.default_rng(0)
+    env = PointGoalsEnv(obs_type=request.param, image_size=32)
+    batch = {
+        "observation.state": torch.from_numpy(rng.uniform(-0.5, 0.5, (3, 2)).astype(np.float32)),
+        "observation.environment_state": torch.from_numpy(np.repeat(env.goals.flatten()[None], 3, 0)),
+    }
+    if request.param == "pixels_state":
+        batch["observation.images.top"] = torch.rand(3, 3, 32, 32, generator=torch.Generator().manual_seed(0))
+    for _ in range(3):  # a history of distinct frames
+        policy.select_action(pre(dict(batch)))
+        batch["observation.state"] = batch["observation.state"] + 0.05
+    return policy
+
+
+def test_the_split_sampler_equals_repeated_rows(policy):
+    assert splits_encoding(policy.base)
+    history = policy._state.history
+    env_ids, counts = torch.tensor([2, 0, 1]), torch.tensor([3, 1, 10])
+    noise = torch.randn(14, policy.base.config.horizon, 2, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        fast = generate_chunks(policy.base, history, env_ids, counts, noise, encode_once=True)
+        slow = generate_chunks(policy.base, history, env_ids, counts, noise, encode_once=False)
+        # and what one call per env gives
+        single = torch.cat(
+            [
+                generate_chunks(policy.base, history, e[None], c[None], n, encode_once=False)
+                for e, c, n in zip(env_ids, counts, noise.split(counts.tolist()), strict=True)
+            ]
+        )
+    assert fast.shape == (14, policy.base.config.n_action_steps, 2)
+    torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(fast, single, atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(fast[4], fast[5])  # env 1's candidates differ (their noise does)
+
+
+def test_each_observation_is_encoded_once_per_env(policy):
+    calls = []
+    model = policy.base.diffusion
+    real = model._prepare_global_conditioning
+
+    def counting(batch):
+        calls.append(batch["observation.state"].shape[0])
+        return real(batch)
+
+    model._prepare_global_conditioning = counting
+    try:
+        with torch.no_grad():
+            generate_chunks(policy.base, policy._state.history, torch.tensor([0, 2]), torch.tensor([10, 10]))
+            policy.config.encode_once = False
+            policy.sample_chunks(torch.tensor([0, 2]), torch.tensor([10, 10]))
+    finally:
+        policy.config.encode_once = True
+        del model._prepare_global_conditioning
+    assert calls == [2, 20]  # 2 envs' histories encoded, against 20 repeated rows
+
+
+def test_a_base_without_the_split_sampler_is_sampled_on_repeated_rows(policy):
+    class Opaque:
+        """A policy that only offers LeRobot's public predict_action_chunk."""
+
+        config = policy.base.config
+
+        def __init__(self):
+            self.rows = None
+
+        def predict_action_chunk(self, batch, noise=None):
+            self.rows = next(iter(batch.values())).shape[0]
+            return policy.base.predict_action_chunk(batch, noise=noise)
+
+    opaque = Opaque()
+    assert not splits_encoding(opaque)
+    with torch.no_grad():
+        out = generate_chunks(opaque, policy._state.history, torch.tensor([1]), torch.tensor([4]))
+    assert out.shape[0] == 4 and opaque.rows == 4
+
+
+def test_the_paper_path_is_still_available(tmp_path: Path, policy):
+    """``--policy.encode_once=false`` samples the repeated rows; both settings give the same chunks."""
+    noise = torch.randn(6, policy.base.config.horizon, 2, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        fast = policy.sample_chunks(torch.tensor([0, 1]), torch.tensor([3, 3]), noise=noise)
+        policy.config.encode_once = False
+        try:
+            slow = policy.sample_chunks(torch.tensor([0, 1]), torch.tensor([3, 3]), noise=noise)
+        finally:
+            policy.config.encode_once = True
+    torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-4)
