@@ -23,8 +23,9 @@ from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
 from lerobot_bgr_envs.caddy import DEFAULT_BLOCKED
-from lerobot_policy_bgr.benchmark import PRESETS, _make_bgr, _make_env, trained_checkpoints
+from lerobot_policy_bgr.benchmark import PRESETS, preset_obs, trained_checkpoints
 from lerobot_policy_bgr.benchmark_report import nearest_affordance, to_caddy_frame
+from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 
 def first_grasp_affordance(policy, pre, post, env, start_state: int, max_steps: int) -> str | None:
@@ -61,8 +62,10 @@ def main() -> None:
         raise SystemExit(f"no trained CaddyGrasp base at {base}; run the benchmark with --output {args.bench}")
     torch.set_num_threads(1)
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
-        policy, pre, post = _make_bgr("bgr_caddy", args.variant, base, value, "base", preset)
-    env = _make_env("bgr_caddy", args.variant, preset)()
+        policy, pre, post = make_bgr_policy(
+            "bgr_caddy", args.variant, base, value, "base", preset.bgr_args, **preset_obs(preset)
+        )
+    env = make_env_fn("bgr_caddy", args.variant, **preset_obs(preset))()
     blocked = set(DEFAULT_BLOCKED) if args.variant == "test" else set()
     total: Counter = Counter()
     states = [int(s) for s in args.start_states.split(",")]

@@ -20,8 +20,10 @@ from pathlib import Path
 import torch
 
 from lerobot_policy_bgr import benchmark
+from lerobot_policy_bgr.benchmark import preset_obs
 from lerobot_policy_bgr.benchmark_presets import PRESETS
 from lerobot_policy_bgr.evaluate import evaluate
+from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 
 def _merge(preset_args: tuple[str, ...], overrides: list[str]) -> tuple[str, ...]:
@@ -45,15 +47,17 @@ def main() -> None:
     torch.set_num_threads(1)
     preset = PRESETS[args.preset]
     train_args = _merge(preset.base_args, args.overrides)
-    base = benchmark._train("diffusion", args.data, args.out / "base", args.steps, 0, train_args, 64)
+    base = benchmark.train_policy("diffusion", args.data, args.out / "base", args.steps, 0, train_args, 64)
     # the bare base policy ("base" mode) needs no value head; a 1-step one only fills the wrapper's slot
-    value = benchmark._train("bgr_value", args.data, args.out / "value", 1, 0, preset.value_args, 8)
+    value = benchmark.train_policy("bgr_value", args.data, args.out / "value", 1, 0, preset.value_args, 8)
     seeds = list(range(args.eval_seed, args.eval_seed + args.episodes))
     report = {"flags": list(train_args), "steps": args.steps, "seeds": seeds, "success": {}}
     for variant in args.variants:
         torch.manual_seed(0)
-        policy, pre, post = benchmark._make_bgr(args.env, variant, base, value, "base", preset)
-        env = benchmark._make_env(args.env, variant, preset)
+        policy, pre, post = make_bgr_policy(
+            args.env, variant, base, value, "base", preset.bgr_args, **preset_obs(preset)
+        )
+        env = make_env_fn(args.env, variant, **preset_obs(preset))
         outcomes = evaluate(policy, pre, post, env, seeds, horizon=preset.horizon_of(args.env), desc=variant)
         report["success"][variant] = sum(o.success for o in outcomes) / len(outcomes)
         print(f"{args.env}/{variant}: base success {report['success'][variant]:.2f} over {len(seeds)} seeds")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.benchmark import _EvalJob, _log, _run_jobs, trained_checkpoints
+from lerobot_policy_bgr.benchmark import EvalJob, log_line, run_jobs, trained_checkpoints
 from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS
 from lerobot_policy_bgr.benchmark_report import matched_pairs, mean_attempt_gap, wilson
 
@@ -67,9 +67,9 @@ def main() -> None:
         for method in methods:
             over = {"progress_ratio": ratio} if method.startswith("bgr") and ratio is not None else {}
             for part, chunk in enumerate((seeds[:half], seeds[half:])):
-                jobs.append(_EvalJob(args.env, args.variant, method, model, *ckpts, preset, chunk, horizon, over, part))
-    _log(f"{args.env}/{args.variant}: {', '.join(methods)} on start states {seeds[0]}..{seeds[-1]}")
-    done = _run_jobs(jobs, args.workers)
+                jobs.append(EvalJob(args.env, args.variant, method, model, *ckpts, preset, chunk, horizon, over, part))
+    log_line(f"{args.env}/{args.variant}: {', '.join(methods)} on start states {seeds[0]}..{seeds[-1]}")
+    done = run_jobs(jobs, args.workers)
 
     episodes = {  # [model seed][episode], as in results.json
         m: [

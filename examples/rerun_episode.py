@@ -21,7 +21,8 @@ import rerun as rr
 import torch
 from lerobot.envs.utils import preprocess_observation
 
-from lerobot_policy_bgr.benchmark import PRESETS, _make_bgr, _make_env, trained_checkpoints
+from lerobot_policy_bgr.benchmark import PRESETS, preset_obs, trained_checkpoints
+from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 
 def episode(policy, pre, post, env, seed: int, horizon: int, frame_every: int) -> tuple[bool, int]:
@@ -76,9 +77,11 @@ def main() -> None:
     torch.set_num_threads(1)
     for seed in start_states[: args.tries]:
         torch.manual_seed(seed0)
-        policy, pre, post = _make_bgr(args.env, args.variant, base, value, "bgr", preset, overrides)
+        policy, pre, post = make_bgr_policy(
+            args.env, args.variant, base, value, "bgr", preset.bgr_args, overrides, **preset_obs(preset)
+        )
         policy.config.rerun = f"save:{args.out}"
-        env = _make_env(args.env, args.variant, preset)()
+        env = make_env_fn(args.env, args.variant, **preset_obs(preset))()
         success, triggers = episode(policy, pre, post, env, seed, preset.horizon_of(args.env), args.frame_every)
         env.close()
         rr.disconnect()

@@ -19,7 +19,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS, TASKS, Preset
+from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS, Preset
+from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _TRAIN_WORKERS = 1 if (os.cpu_count() or 1) > 1 else 0
 
 
-def _log(msg: str) -> None:
+def log_line(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
@@ -66,12 +67,12 @@ def trained_checkpoints(out: Path, env_type: str, seed: int) -> tuple[Path, Path
     return _checkpoint(mdir / "base"), _checkpoint(mdir / "value")
 
 
-def _train(
+def train_policy(
     policy_type: str, data: Path, out: Path, steps: int, seed: int, extra: tuple[str, ...], batch_size: int = 64
 ) -> Path:
     ckpt = _checkpoint(out)
     if ckpt.is_dir():
-        _log(f"reusing {ckpt}")
+        log_line(f"reusing {ckpt}")
         return ckpt
     if out.exists():  # a run that died before its last checkpoint: lerobot-train refuses an existing dir
         import shutil
@@ -100,7 +101,7 @@ def _train(
     if policy_type == "diffusion":
         cmd += ["--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
     log_path = out.with_name(out.name + ".log")
-    _log(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out} (log: {log_path})")
+    log_line(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out} (log: {log_path})")
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w") as log:
         proc = subprocess.Popen(
@@ -109,65 +110,20 @@ def _train(
         for line in proc.stderr:  # lerobot logs to stderr; echo its periodic step lines as progress
             log.write(line)
             if " step:" in line:
-                _log(f"  {policy_type} seed {seed}: {line.strip().split(' step:', 1)[1][:90]}")
+                log_line(f"  {policy_type} seed {seed}: {line.strip().split(' step:', 1)[1][:90]}")
         proc.wait()
     if proc.returncode != 0:
         raise RuntimeError(f"lerobot-train {policy_type} failed; see {log_path}:\n{log_path.read_text()[-4000:]}")
     return ckpt
 
 
-def _load(spec: str):
-    import importlib
-
-    module, name = spec.split(":")
-    return getattr(importlib.import_module(module), name)
-
-
-def _env_config(env_type: str, variant: str, preset: Preset):
-    kw = {"task": variant}
-    if preset.obs_type != "state":
-        kw |= {"obs_type": preset.obs_type, "image_size": preset.image_size}
-    return _load(TASKS[env_type].config)(**kw)
-
-
-def _make_bgr(
-    env_type: str, variant: str, base: Path, value: Path, mode: str, preset: Preset, overrides: dict | None = None
-):
-    from lerobot.configs.types import FeatureType
-    from lerobot.envs.utils import env_to_policy_features
-
-    from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
-    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
-    from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
-
-    feats = env_to_policy_features(_env_config(env_type, variant, preset))
-    cfg = make_bgr_config(
-        _load(TASKS[env_type].geometry),
-        preset.bgr_args,
-        overrides or {},
-        device="cpu",
-        base_policy_path=str(base),
-        value_policy_path=str(value),
-        mode=mode,
-        input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
-        output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
-    )
-    pre, post = make_bgr_pre_post_processors(cfg)
-    return BGRPolicy(cfg), pre, post
-
-
-def _make_env(env_type: str, variant: str, preset: Preset):
-    """The env without gym's TimeLimit: the horizon counts policy steps only (recovery excluded, as the paper)."""
-    import gymnasium as gym
-
-    cfg = _env_config(env_type, variant, preset)
-    kwargs = {k: v for k, v in cfg.gym_kwargs.items() if k != "max_episode_steps"}
-    cls = _load(gym.spec(cfg.gym_id).entry_point)
-    return lambda: cls(**kwargs)
+def preset_obs(preset: Preset) -> dict:
+    """What the preset's policies see, as :mod:`lerobot_policy_bgr.factory` keywords."""
+    return {"obs_type": preset.obs_type, "image_size": preset.image_size}
 
 
 @dataclass(frozen=True)
-class _EvalJob:
+class EvalJob:
     """One method of one model on one variant: the unit the evaluation workers share out."""
 
     env_type: str
@@ -197,15 +153,16 @@ class _EvalJob:
         torch.set_num_threads(1)
         torch.manual_seed(self.seed)  # per job, so a job's result does not depend on which worker ran it
         with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints one line per weights file loaded
-            policy, pre, post = _make_bgr(
-                self.env_type, self.variant, self.base, self.value, self.method, self.preset, self.overrides
-            )
+            policy, pre, post = make_bgr_policy(
+                self.env_type, self.variant, self.base, self.value, self.method, self.preset.bgr_args,
+                self.overrides, **preset_obs(self.preset),
+            )  # fmt: skip
         values = [] if self.overrides.get("record_values") else None
         outcomes = evaluate(
             policy,
             pre,
             post,
-            _make_env(self.env_type, self.variant, self.preset),
+            make_env_fn(self.env_type, self.variant, **preset_obs(self.preset)),
             self.eval_seeds,
             horizon=self.horizon,
             batch_size=self.preset.batch_size,
@@ -223,11 +180,11 @@ class _EvalJob:
         return outcomes, trace
 
 
-def _job_in_worker(job: _EvalJob, queue) -> tuple[list, list[dict] | None]:
+def _job_in_worker(job: EvalJob, queue) -> tuple[list, list[dict] | None]:
     return job(progress=queue.put)
 
 
-def _run_jobs(jobs: list[_EvalJob], workers: int) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
+def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
     """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes."""
     from tqdm import tqdm
 
@@ -275,11 +232,11 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
     half = (len(seeds) + 1) // 2  # two jobs per model, so both workers help with one model seed
     parts = [p for p in (seeds[:half], seeds[half:]) if p]
     jobs = [
-        _EvalJob(env_type, "train", "base", seed, *models[seed], preset, part, horizon, {"record_values": True}, i)
+        EvalJob(env_type, "train", "base", seed, *models[seed], preset, part, horizon, {"record_values": True}, i)
         for seed in preset.model_seeds
         for i, part in enumerate(parts)
     ]
-    done = _run_jobs(jobs, workers)
+    done = run_jobs(jobs, workers)
     out = {}
     for seed in models:
         outcomes, traces = [], []
@@ -288,7 +245,7 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
             outcomes += o
             traces += t
         record = calibration_record(outcomes, traces, monitor)
-        _log(
+        log_line(
             f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f}, set by {record['n_used']} of "
             f"{record['n_rollouts']} successful base rollouts on train ({len(seeds)} tried)"
         )
@@ -326,7 +283,7 @@ def run(args: argparse.Namespace) -> dict:
     for env_type, variants in preset.tasks.items():
         demos, horizon = preset.num_demos(env_type), preset.horizon_of(env_type)
         data = (args.data_root or out / "data") / f"{env_type}_train_{demos}_{preset.obs_type}"
-        _log(f"demos: {demos} expert episodes of {env_type}/train -> {data}")
+        log_line(f"demos: {demos} expert episodes of {env_type}/train -> {data}")
         collect(
             argparse.Namespace(
                 env=env_type,
@@ -347,7 +304,7 @@ def run(args: argparse.Namespace) -> dict:
         for seed in preset.model_seeds:
             mdir = model_dir(out, env_type, seed)
             models[seed] = (
-                _train(
+                train_policy(
                     "diffusion",
                     data,
                     mdir / "base",
@@ -356,7 +313,7 @@ def run(args: argparse.Namespace) -> dict:
                     preset.base_args,
                     preset.train_batch_size,
                 ),
-                _train(
+                train_policy(
                     "bgr_value",
                     data,
                     mdir / "value",
@@ -373,7 +330,7 @@ def run(args: argparse.Namespace) -> dict:
             ratio = {seed: {"progress_ratio": c["progress_ratio"]} for seed, c in cal.items()}
         eval_seeds = list(range(args.eval_seed, args.eval_seed + preset.episodes))
         jobs = [
-            _EvalJob(
+            EvalJob(
                 env_type,
                 variant,
                 method,
@@ -388,7 +345,7 @@ def run(args: argparse.Namespace) -> dict:
             for method in METHODS
             for seed in preset.model_seeds
         ]
-        done = _run_jobs(jobs, args.workers)
+        done = run_jobs(jobs, args.workers)
         for variant in variants:
             key = f"{env_type}/{variant}"
             for metric in metrics:
@@ -403,7 +360,7 @@ def run(args: argparse.Namespace) -> dict:
                     results[metric][key][method] = value
                 results["episodes"][key][method] = [[o.to_dict() for o in m] for m in per_model]
                 s = summary["success"]
-                _log(
+                log_line(
                     f"{key:>16} {method:>11}: success {s['mean']:.2f} ± {s['std']:.2f} "
                     f"({s['n_episodes']} episodes, {s['n_models']} models)"
                 )
@@ -411,8 +368,8 @@ def run(args: argparse.Namespace) -> dict:
             results.setdefault("expert_mean_length", {})[env_type] = lengths["total_frames"] / lengths["total_episodes"]
         results["wall_s"] = round(time.time() - t0, 1)
         write_report(results, traces, out)  # after each task: a long run shows (and keeps) what it has so far
-        _log(f"{env_type} done; results so far in {out / 'results.md'}")
+        log_line(f"{env_type} done; results so far in {out / 'results.md'}")
     results["wall_s"] = round(time.time() - t0, 1)
     write_report(results, traces, out)
-    _log(f"wrote {out / 'results.json'}, {out / 'results.md'} and figures in {time.time() - t0:.0f} s")
+    log_line(f"wrote {out / 'results.json'}, {out / 'results.md'} and figures in {time.time() - t0:.0f} s")
     return results

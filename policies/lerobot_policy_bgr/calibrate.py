@@ -70,23 +70,19 @@ def run(args: argparse.Namespace) -> dict:
     import torch
     from lerobot.configs.policies import PreTrainedConfig
 
-    from lerobot_policy_bgr.benchmark import _make_bgr, _make_env
-    from lerobot_policy_bgr.benchmark_presets import TASKS, Preset
+    from lerobot_policy_bgr.benchmark_presets import TASKS
     from lerobot_policy_bgr.evaluate import evaluate
-    from lerobot_policy_bgr.select_adversarial import _env_kwargs
+    from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn, trained_obs
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     torch.set_num_threads(1)
     base_cfg = PreTrainedConfig.from_pretrained(args.base)
-    obs = _env_kwargs(base_cfg)  # the observation the base was trained on
-    preset = Preset(
-        {args.env: ("train",)}, 0, 0, 0, (0,), 0, obs_type=obs["obs_type"], image_size=obs.get("image_size", 84)
-    )
+    obs = trained_obs(base_cfg)  # the observation the base was trained on
     monitor = {name: v for name, v in (("k", args.k), ("n_std", args.n_std)) if v is not None}
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
-        policy, pre, post = _make_bgr(
-            args.env, "train", Path(args.base), Path(args.value), "base", preset, {"record_values": True} | monitor
+        policy, pre, post = make_bgr_policy(
+            args.env, "train", args.base, args.value, "base", {"record_values": True} | monitor, **obs
         )
     _rate(policy.monitor_kwargs())  # before the rollouts, not after
     seeds = list(range(args.seed, args.seed + args.episodes))
@@ -96,7 +92,7 @@ def run(args: argparse.Namespace) -> dict:
         policy,
         pre,
         post,
-        _make_env(args.env, "train", preset),
+        make_env_fn(args.env, "train", **obs),
         seeds,
         horizon=args.horizon or TASKS[args.env].horizon,
         batch_size=args.batch_size,

@@ -32,6 +32,9 @@ class EpisodeOutcome:
     # flag (on PointGoals the base policy sometimes stalls between two goals)
     detection_delays: list[int] = field(default_factory=list)
     unflagged_triggers: int = 0
+    # the first step at which the env flagged a failure of the policy's attempt (None: never), e.g. to replay
+    # a monitor on a base-mode value trace and measure its delay from there
+    first_failure_step: int | None = None
     # where each attempt ended: the state's first 3 dims (the end-effector position) at each trigger, and at
     # success; the start's environment_state (object pose) to put them in the object's frame
     attempt_points: list[list[float]] = field(default_factory=list)
@@ -81,6 +84,7 @@ def evaluate(
         steps = np.zeros(n, int)
         policy_steps = np.zeros(n, int)
         failure_since: list[int | None] = [None] * n
+        first_failure: list[int | None] = [None] * n
         delays: list[list[int]] = [[] for _ in range(n)]
         unflagged_triggers = np.zeros(n, int)
         points: list[list[list[float]]] = [[] for _ in range(n)]
@@ -115,6 +119,8 @@ def evaluate(
             for i in np.flatnonzero(failure & live & ~was_recovery):
                 if failure_since[i] is None:
                     failure_since[i] = int(steps[i])
+                if first_failure[i] is None:
+                    first_failure[i] = int(steps[i])
             policy_steps[live & ~was_recovery] += 1
             for i in np.flatnonzero(now):
                 success_points[i] = [float(x) for x in obs["agent_pos"][i][:3]]
@@ -144,6 +150,7 @@ def evaluate(
                     attempt_points=points[i][: len(trigs)],
                     success_point=success_points[i],
                     start_env_state=start_env[i],
+                    first_failure_step=first_failure[i],
                 )
             )
         bar.update(n)

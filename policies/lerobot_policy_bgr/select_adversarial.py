@@ -42,30 +42,19 @@ def _load_base(path: str, device: str):
         return load_sub_policy(path, config, get_policy_class(config.type), "base", device)
 
 
-def _env_kwargs(config) -> dict:
-    """The SimObjectLift observation the base was trained on, read off its input features."""
-    from lerobot.configs.types import FeatureType
-    from lerobot.utils.constants import OBS_ENV_STATE
-
-    visual = [f for f in config.input_features.values() if f.type is FeatureType.VISUAL]
-    if not visual:
-        return {"obs_type": "state"}
-    obs_type = "pixels_state" if OBS_ENV_STATE in config.input_features else "pixels"
-    return {"obs_type": obs_type, "image_size": int(visual[0].shape[-1])}
-
-
 def run(args: argparse.Namespace) -> dict:
     import torch
 
     from lerobot_bgr_envs.objectlift import SimObjectLiftEnv
     from lerobot_bgr_envs.objects import candidate_pool, select_adversarial
     from lerobot_policy_bgr.evaluate import evaluate
+    from lerobot_policy_bgr.factory import trained_obs
 
     if args.n > args.pool:
         raise ValueError(f"--n {args.n} is more than the --pool {args.pool} objects it is picked from")
     torch.set_num_threads(1)
     base = _load_base(args.base, args.device)
-    env_kwargs = _env_kwargs(base.policy.config)
+    env_kwargs = trained_obs(base.policy.config)
     pool = candidate_pool(args.pool)
     seeds = list(range(args.eval_seed, args.eval_seed + args.episodes))
     rates: dict[str, float] = {}

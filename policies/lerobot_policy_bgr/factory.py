@@ -1,0 +1,86 @@
+"""Public builders the tools share: a task's EnvConfig and env, and a ``bgr`` policy over two checkpoints.
+
+The benchmark, calibration, the examples and the measurement scripts under ``benchmarks/`` build their envs
+and policies here, so none of them reaches into another tool's internals.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+
+from lerobot_policy_bgr.benchmark_presets import TASKS
+
+
+def load_object(spec: str):
+    """``"module:Name"`` -> the object (the task tables name classes this way, so robosuite loads lazily)."""
+    module, name = spec.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def trained_obs(config) -> dict:
+    """The observation a policy was trained on, read off its input features, as env keywords."""
+    from lerobot.configs.types import FeatureType
+    from lerobot.utils.constants import OBS_ENV_STATE
+
+    visual = [f for f in config.input_features.values() if f.type is FeatureType.VISUAL]
+    if not visual:
+        return {"obs_type": "state", "image_size": 84}
+    obs_type = "pixels_state" if OBS_ENV_STATE in config.input_features else "pixels"
+    return {"obs_type": obs_type, "image_size": int(visual[0].shape[-1])}
+
+
+def env_config(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84):
+    """The LeRobot EnvConfig of one of the benchmark's tasks and variants."""
+    if env_type not in TASKS:
+        raise ValueError(f"unknown env type {env_type!r}; expected one of {sorted(TASKS)}")
+    kw: dict = {"task": variant}
+    if obs_type != "state":
+        kw |= {"obs_type": obs_type, "image_size": image_size}
+    return load_object(TASKS[env_type].config)(**kw)
+
+
+def make_env_fn(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84) -> Callable:
+    """A no-argument env constructor without gym's TimeLimit: :func:`~lerobot_policy_bgr.evaluate.evaluate`
+    counts the horizon in policy steps (recovery excluded, as the paper)."""
+    import gymnasium as gym
+
+    cfg = env_config(env_type, variant, obs_type, image_size)
+    kwargs = {k: v for k, v in cfg.gym_kwargs.items() if k != "max_episode_steps"}
+    cls = load_object(gym.spec(cfg.gym_id).entry_point)
+    return lambda: cls(**kwargs)
+
+
+def make_bgr_policy(
+    env_type: str,
+    variant: str,
+    base: Path | str,
+    value: Path | str,
+    mode: str = "bgr",
+    *layers: dict,
+    obs_type: str = "state",
+    image_size: int = 84,
+):
+    """A ``bgr`` policy (and its processors) over trained base / value checkpoints, on the env's features,
+    with the task's geometry (``TASKS[env_type].geometry``) and then ``layers`` of config overrides."""
+    from lerobot.configs.types import FeatureType
+    from lerobot.envs.utils import env_to_policy_features
+
+    from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
+    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
+    from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
+
+    feats = env_to_policy_features(env_config(env_type, variant, obs_type, image_size))
+    cfg = make_bgr_config(
+        load_object(TASKS[env_type].geometry),
+        *layers,
+        device="cpu",
+        base_policy_path=str(base),
+        value_policy_path=str(value),
+        mode=mode,
+        input_features={k: v for k, v in feats.items() if v.type is not FeatureType.ACTION},
+        output_features={k: v for k, v in feats.items() if v.type is FeatureType.ACTION},
+    )
+    pre, post = make_bgr_pre_post_processors(cfg)
+    return BGRPolicy(cfg), pre, post
