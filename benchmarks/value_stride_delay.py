@@ -42,6 +42,43 @@ def first_trigger(trace: torch.Tensor, monitor: dict, stride: int, start: int = 
     return None
 
 
+def record(args) -> tuple[dict, dict]:
+    """Base-mode rollouts on train and test with the value head read every step: per variant the episodes'
+    (success, first flagged failure step, value trace), and the monitor settings bgr uses on this task."""
+    runs = {}
+    for variant in ("train", "test"):
+        policy, pre, post = make_bgr_policy(args.env, variant, args.base, args.value, "base", {"record_values": True})
+        traces: list = []
+        torch.manual_seed(0)
+        outcomes = evaluate(
+            policy, pre, post, make_env_fn(args.env, variant), list(range(args.seed, args.seed + args.episodes)),
+            horizon=TASKS[args.env].horizon, batch_size=8, desc=f"{args.env}/{variant} base", value_traces=traces,
+        )  # fmt: skip
+        runs[variant] = [(o.success, o.first_failure_step, t) for o, t in zip(outcomes, traces, strict=True)]
+        monitor = {k: v for k, v in policy.monitor_kwargs().items() if k not in ("stride", "progress_ratio")}
+    return runs, monitor
+
+
+def replay(runs: dict, monitor: dict, s: int) -> dict:
+    """Detection on test and false triggers on train successes for a monitor scoring every ``s``-th step."""
+    false = [first_trigger(t, monitor, s) is not None for ok, _, t in runs["train"] if ok]
+    failing = [(f, t) for _, f, t in runs["test"] if f is not None]
+    delays = []
+    for onset, t in failing:
+        hit = first_trigger(t, monitor, s, start=onset)
+        if hit is not None:
+            delays.append(hit - onset)
+    return {
+        "stride": s,
+        "train_successes": len(false),
+        "false_trigger_rate": float(np.mean(false)) if false else None,
+        "test_failing_attempts": len(failing),
+        "detected": len(delays),
+        "delay_mean": float(np.mean(delays)) if delays else None,
+        "delay_median": float(np.median(delays)) if delays else None,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="bgr_so101", choices=sorted(TASKS))
@@ -50,70 +87,43 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=32, help="per variant")
     ap.add_argument("--seed", type=int, default=5000, help="first start state (away from the benchmark's)")
     ap.add_argument("--strides", type=int, nargs="+", default=None, help="default: every divisor of k")
-    ap.add_argument("--progress-ratio", type=float, default=1.0, help="the threshold's scale (the paper: 1)")
+    ap.add_argument(
+        "--progress-ratios", type=float, nargs="+", default=[1.0],
+        help="threshold scales to replay (the paper: 1; the benchmark's calibrated ratio for the task)",
+    )  # fmt: skip
+    ap.add_argument("--traces", type=Path, default=None, help="replay the traces file of an earlier run")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
     t0 = time.time()
-    horizon = TASKS[args.env].horizon
-    runs = {}
-    for variant in ("train", "test"):
-        policy, pre, post = make_bgr_policy(
-            args.env,
-            variant,
-            args.base,
-            args.value,
-            "base",
-            {"record_values": True, "progress_ratio": args.progress_ratio},
-        )
-        traces: list = []
-        torch.manual_seed(0)
-        outcomes = evaluate(
-            policy, pre, post, make_env_fn(args.env, variant), list(range(args.seed, args.seed + args.episodes)),
-            horizon=horizon, batch_size=8, desc=f"{args.env}/{variant} base", value_traces=traces,
-        )  # fmt: skip
-        runs[variant] = (outcomes, traces)
-        monitor = {k: v for k, v in policy.monitor_kwargs().items() if k != "stride"}
+    if args.traces is not None:
+        saved = torch.load(args.traces)
+        runs, monitor = saved["runs"], saved["monitor"]
+    else:
+        runs, monitor = record(args)
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            torch.save({"runs": runs, "monitor": monitor}, args.out / f"{args.env}_traces.pt")
     k = monitor["k"]
     strides = args.strides or [s for s in range(1, k + 1) if k % s == 0]
-    rows = []
-    for s in strides:
-        train_o, train_t = runs["train"]
-        wins = [(o, t) for o, t in zip(train_o, train_t, strict=True) if o.success]
-        false = [first_trigger(t, monitor, s) is not None for _, t in wins]
-        test_o, test_t = runs["test"]
-        failing = [(o, t) for o, t in zip(test_o, test_t, strict=True) if o.first_failure_step is not None]
-        delays = []
-        for o, t in failing:
-            hit = first_trigger(t, monitor, s, start=o.first_failure_step)
-            if hit is not None:
-                delays.append(hit - o.first_failure_step)
-        rows.append({
-            "stride": s,
-            "train_successes": len(wins),
-            "false_trigger_rate": float(np.mean(false)) if false else None,
-            "test_failing_attempts": len(failing),
-            "detected": len(delays),
-            "delay_mean": float(np.mean(delays)) if delays else None,
-            "delay_median": float(np.median(delays)) if delays else None,
-        })  # fmt: skip
-    base = rows[0]
-    print(
-        f"{args.env}: k={k}, n_std={monitor['n_std']}, {args.episodes} episodes per variant ({time.time() - t0:.0f} s)"
-    )
-    print("| value_stride | false triggers on train successes | failing test attempts detected | delay mean | "
-          "delay median | delay × stride 1 |\n|---|---|---|---|---|---|")  # fmt: skip
+    rows = [replay(runs, monitor | {"progress_ratio": r}, s) | {"progress_ratio": r}
+            for r in args.progress_ratios for s in strides]  # fmt: skip
+    took = time.time() - t0
+    print(f"{args.env}: {monitor}, {args.episodes} episodes per variant ({took:.0f} s)")
+    print("| progress_ratio | value_stride | false triggers on train successes | failing test attempts detected | "
+          "delay mean | delay median | delay × stride 1 |\n|---|---|---|---|---|---|---|")  # fmt: skip
     for r in rows:
-        ratio = r["delay_mean"] / base["delay_mean"] if r["delay_mean"] and base["delay_mean"] else float("nan")
+        ref = next(x for x in rows if x["progress_ratio"] == r["progress_ratio"] and x["stride"] == strides[0])
+        ratio = r["delay_mean"] / ref["delay_mean"] if r["delay_mean"] and ref["delay_mean"] else float("nan")
         ftr = "–" if r["false_trigger_rate"] is None else f"{r['false_trigger_rate']:.2f}"
         mean, median = (float("nan") if r[key] is None else r[key] for key in ("delay_mean", "delay_median"))
-        print(f"| {r['stride']} | {ftr} ({r['train_successes']} successes) | "
+        print(f"| {r['progress_ratio']:.3f} | {r['stride']} | {ftr} ({r['train_successes']} successes) | "
               f"{r['detected']}/{r['test_failing_attempts']} | {mean:.1f} | {median:.1f} | {ratio:.2f}× |")  # fmt: skip
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        record = {"env": args.env, "monitor": monitor, "episodes": args.episodes, "seed": args.seed,
-                  "seconds": time.time() - t0, "rows": rows}  # fmt: skip
-        (args.out / f"{args.env}.json").write_text(json.dumps(record, indent=1))
+        out = {"env": args.env, "monitor": monitor, "episodes": args.episodes, "seed": args.seed,
+               "base": str(args.base), "value": str(args.value), "seconds": took, "rows": rows}  # fmt: skip
+        (args.out / f"{args.env}.json").write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
