@@ -31,15 +31,24 @@ def test_summary_is_over_model_seeds_and_counts_failures_as_horizon():
     assert s["recoveries"]["mean"] == pytest.approx(1.5) and s["success"]["seeds"] == [1, 2]
 
 
-def test_franka_presets_cover_every_variant_of_the_paper():
-    # the paper's comparison (Section 5.3): CaddyGrasp train/test, SimObjectLift train/test/adversarial
-    from lerobot_bgr_envs.caddy import TASKS as CADDY
-    from lerobot_bgr_envs.objectlift import TASKS as OBJECTLIFT
-    from lerobot_policy_bgr.benchmark_presets import PRESETS
+def test_every_preset_names_variants_its_envs_accept():
+    """Each preset's (env type, variant) pairs build an EnvConfig (a misspelt variant fails here, not an hour into
+    a run), and the Franka presets evaluate every variant of the paper's comparison (Section 5.3)."""
+    from lerobot_policy_bgr.benchmark_presets import PRESETS, TASKS
+    from lerobot_policy_bgr.factory import env_config
 
+    for name, preset in PRESETS.items():
+        for env_type, variants in preset.tasks.items():
+            assert env_type in TASKS, (name, env_type)
+            for variant in variants:
+                assert env_config(env_type, variant).task == variant
+    with pytest.raises(ValueError):
+        env_config("bgr_caddy", "adversarial")
     for name in ("quick", "full", "paper"):
-        assert PRESETS[name].tasks == {"bgr_caddy": CADDY, "bgr_objectlift": OBJECTLIFT}, name
-    assert CADDY == ("train", "test") and OBJECTLIFT == ("train", "test", "adversarial")
+        assert PRESETS[name].tasks == {
+            "bgr_caddy": ("train", "test"),
+            "bgr_objectlift": ("train", "test", "adversarial"),
+        }, name
 
 
 @settings(max_examples=60, deadline=None)

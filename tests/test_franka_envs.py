@@ -35,8 +35,17 @@ def test_gymnasium_env_checker(cls):
     env.close()
 
 
-def test_registered_ids_honour_paper_horizons():
+def test_every_table_gives_a_task_the_same_horizon():
+    """The paper's horizons (CaddyGrasp 600, SimObjectLift 400) agree in the gym registry, the LeRobot EnvConfig
+    (what lerobot-eval truncates at) and the benchmark's task table."""
+    from lerobot_policy_bgr.benchmark_presets import TASKS
+    from lerobot_policy_bgr.factory import env_config
+
     assert gym.spec(CADDY_ID).max_episode_steps == 600 and gym.spec(OBJECTLIFT_ID).max_episode_steps == 400
+    for env_type, cfg_id in (("bgr_caddy", CADDY_ID), ("bgr_objectlift", OBJECTLIFT_ID)):
+        cfg = env_config(env_type, "train")
+        assert cfg.gym_id == cfg_id
+        assert cfg.gym_kwargs["max_episode_steps"] == gym.spec(cfg_id).max_episode_steps == TASKS[env_type].horizon
 
 
 def test_determinism_under_a_seed():
@@ -93,12 +102,15 @@ def test_barrier_is_invisible_and_unobserved(caddy_test):
     rs = caddy_test._rs
     mocap = rs.sim.model.body_mocapid[rs.sim.model.body_name2id("barrier_center_handle")]
     assert rs.sim.data.mocap_pos[mocap][2] > rs.table_top  # really placed, above the caddy
+    render_blocked = caddy_test.render()
     obs_free, _ = caddy_test.reset(seed=1, options={"blocked": []})
+    render_free = caddy_test.render()
     for cam in obs_free["pixels"]:
         assert obs_free["pixels"][cam].std() > 5  # a real picture
         np.testing.assert_array_equal(obs_blocked["pixels"][cam], obs_free["pixels"][cam])
     np.testing.assert_array_equal(obs_blocked["environment_state"], obs_free["environment_state"])
-    np.testing.assert_array_equal(caddy_test.render(), caddy_test.render())
+    assert render_free.std() > 5  # the human-view render (lerobot-eval's videos) shows no barrier either
+    np.testing.assert_array_equal(render_blocked, render_free)
 
 
 @pytest.mark.parametrize("affordance", ["center_handle", "left_end_handle", "right_rim"])

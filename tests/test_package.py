@@ -54,13 +54,23 @@ def test_core_does_not_import_lerobot_or_robosuite(tmp_path):
     assert res.stdout.strip() == "[]"
 
 
-def test_console_script_lists_subcommands():
-    from lerobot_bgr.cli import SUBCOMMANDS, build_parser
+@pytest.mark.parametrize(
+    "name", ["demo", "collect", "teleop", "benchmark", "calibrate", "select-adversarial", "bundle", "check",
+             "value-report"],
+)  # fmt: skip
+def test_every_subcommand_has_its_own_help(name, capsys):
+    """Each subcommand's module wires its options into the parser, and `lerobot-bgr <name> --help` describes
+    every one of them."""
+    from lerobot_bgr.cli import SUBCOMMANDS, main
 
-    help_text = build_parser().format_help()
-    for name in SUBCOMMANDS:
-        assert name in help_text
-    assert "demo" in SUBCOMMANDS
+    assert name in SUBCOMMANDS
+    with pytest.raises(SystemExit) as done:
+        main([name, "--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert f"lerobot-bgr {name}" in out and SUBCOMMANDS[name][1].split(" ")[0] in out
+    options = [line.split()[0] for line in out.splitlines() if line.strip().startswith("--") and "--help" not in line]
+    assert options or name == "check"  # every subcommand but check (one positional path) takes options
 
 
 @pytest.mark.parametrize("episodes", [12])
