@@ -178,7 +178,7 @@ PRESETS = {
         train_batch_size=8,
         **_SMOKE,
     ),
-    # CPU-sized comparison on the peer envs (not run yet: its time and results are not measured)
+    # CPU-sized comparison on the peer envs (the SO-101 half measured: docs/results.md)
     "quick_peers": _PEERS,
     # CPU-sized comparison on PointGoals
     "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
