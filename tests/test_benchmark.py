@@ -216,8 +216,8 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
         raise Evaluating
 
     monkeypatch.setattr(lerobot_bgr_envs.collect, "run", lambda args: None)
-    monkeypatch.setattr(benchmark, "_train", fake_train)
-    monkeypatch.setattr(benchmark, "_run_jobs", fake_run_jobs)
+    monkeypatch.setattr(benchmark, "train_policy", fake_train)
+    monkeypatch.setattr(benchmark, "run_jobs", fake_run_jobs)
     args = argparse.Namespace(
         preset="per_task_steps", output=tmp_path, data_root=None, eval_seed=0, calibration_seed=0, workers=1
     )
