@@ -1,7 +1,6 @@
 """Encode once, denoise N times (``lerobot_policy_bgr.bgr.sampling``): the same chunks as repeating each env's
 observation N times, with each observation encoded once."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,7 +99,7 @@ def test_a_base_without_the_split_sampler_is_sampled_on_repeated_rows(policy):
     assert out.shape[0] == 4 and opaque.rows == 4
 
 
-def test_the_paper_path_is_still_available(tmp_path: Path, policy):
+def test_the_paper_path_is_still_available(policy):
     """``--policy.encode_once=false`` samples the repeated rows; both settings give the same chunks."""
     noise = torch.randn(6, policy.base.config.horizon, 2, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():
