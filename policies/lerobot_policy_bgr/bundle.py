@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FIELD=VALUE",
         help="other bgr fields, JSON values (e.g. k=10 mode='\"bgr_no_skew\"' recovery.max_steps=60)",
     )
+    parser.add_argument(
+        "--push-to-hub",
+        metavar="OWNER/NAME",
+        help="also push the bundle to this hub model repo (the same files as --out, base/ and value/ included)",
+    )
 
 
 def _overrides(pairs: list[str]) -> dict:
@@ -48,8 +53,16 @@ def _overrides(pairs: list[str]) -> dict:
     return out
 
 
-def bundle(base: str, value: str, out: Path, action_space: str = "absolute_ee", overrides: dict | None = None) -> Path:
-    """Build the bgr policy over ``base`` and ``value`` (their own features) and save it to ``out``."""
+def bundle(
+    base: str,
+    value: str,
+    out: Path,
+    action_space: str = "absolute_ee",
+    overrides: dict | None = None,
+    push_to_hub: str | None = None,
+) -> Path:
+    """Build the bgr policy over ``base`` and ``value`` (their own features), save it to ``out`` and, given a
+    repo id, push it there (LeRobot's ``push_to_hub``: the files of ``save_pretrained``)."""
     from lerobot.configs.policies import PreTrainedConfig
 
     from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
@@ -74,6 +87,8 @@ def bundle(base: str, value: str, out: Path, action_space: str = "absolute_ee", 
     )
     policy = BGRPolicy(cfg)
     policy.save_pretrained(out)
+    if push_to_hub:
+        policy.push_to_hub(push_to_hub)
     return out
 
 
@@ -82,6 +97,8 @@ def run(args: argparse.Namespace) -> Path:
     if args.calibration is not None:
         cal = json.loads(args.calibration.read_text())
         overrides = {"progress_ratio": cal["progress_ratio"], "k": cal["k"], "n_std": cal["n_std"], **overrides}
-    out = bundle(args.base, args.value, args.out, args.action_space, overrides)
+    out = bundle(args.base, args.value, args.out, args.action_space, overrides, args.push_to_hub)
     print(f"wrote the bgr checkpoint {out}: lerobot-eval --policy.path={out} ...")
+    if args.push_to_hub:
+        print(f"pushed it to {args.push_to_hub}: lerobot-eval --policy.path={args.push_to_hub} ...")
     return out
