@@ -1,7 +1,6 @@
 """Encode once, denoise N times (``lerobot_policy_bgr.bgr.sampling``): the same chunks as repeating each env's
 observation N times, with each observation encoded once."""
 
-
 import numpy as np
 import pytest
 import torch
