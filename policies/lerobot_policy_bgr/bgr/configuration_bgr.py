@@ -101,6 +101,10 @@ class BGRConfig(PreTrainedConfig):
 
     rerun: str | None = None  # None (off), "spawn", "save:<file.rrd>" or "connect:<host:port>"
     rerun_env: int = 0  # which env of a vectorised eval to stream
+    # a JSON-lines file that receives one line per env and control step: its StepRecord (value, bound, trigger,
+    # recovery, chosen candidate) and the episode index (counted by reset()); for lerobot-rollout /
+    # lerobot-record runs, whose datasets have no column for BGR's decisions. None: not written
+    telemetry_path: str | None = None
 
     optimizer_lr: float = 1e-4
     value_optimizer_lr: float = 3e-4

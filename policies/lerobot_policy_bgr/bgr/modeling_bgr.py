@@ -1,6 +1,7 @@
 """The ``bgr`` policy: Algorithm 1 around any LeRobot diffusion policy, per env of a vectorised rollout."""
 
 import dataclasses
+import json
 import logging
 from pathlib import Path
 
@@ -90,6 +91,8 @@ class BGRPolicy(PreTrainedPolicy):
         self._state: _RolloutState | None = None
         self._rerun = None
         self._last_records: list[StepRecord] = []
+        self._episode = 0  # rollouts since construction (telemetry_path's episode index)
+        self._telemetry_file = None
         self._last_value_probs: list[Tensor] = []
 
     # ------------------------------------------------------------------------------------ construction
@@ -274,6 +277,7 @@ class BGRPolicy(PreTrainedPolicy):
         if self._state is not None:
             self._last_records = self._state.records
             self._last_value_probs = self._state.value_probs
+            self._episode += 1
         self._state = None
 
     def _check_finite(self, batch: dict[str, Tensor]) -> None:
@@ -347,9 +351,20 @@ class BGRPolicy(PreTrainedPolicy):
         state = batch[cfg.action_space.state_key].cpu().float()
         out = st.loop.step(state, probs, self.sample_chunks)
         st.records.extend(out.records)
+        if cfg.telemetry_path:
+            self._write_telemetry(out.records)
         if self._rerun is not None or cfg.rerun:
             self._log_rerun(batch, probs, out)
         return out.actions.to(batch[cfg.action_space.state_key].device)
+
+    def _write_telemetry(self, records: list[StepRecord]) -> None:
+        if self._telemetry_file is None:
+            path = Path(self.config.telemetry_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._telemetry_file = open(path, "a")
+        for rec in records:
+            self._telemetry_file.write(json.dumps({"episode": self._episode, **rec.to_dict()}) + "\n")
+        self._telemetry_file.flush()
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The base policy's next chunk (raw actions), unskewed: BGR acts step by step via select_action."""
