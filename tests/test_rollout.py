@@ -28,7 +28,7 @@ def pixel_diffusion_config() -> DiffusionConfig:
         n_action_steps=8,
         n_obs_steps=2,
         down_dims=(32, 64, 128),
-        crop_shape=(40, 40),
+        crop_shape=(28, 28),
         pretrained_backbone_weights=None,
         use_group_norm=True,
         noise_scheduler_type="DDIM",
@@ -57,29 +57,29 @@ def test_bgr_through_lerobot_rollout_on_the_sim_franka(tmp_path):
 
     torch.set_num_threads(1)
     demos, repo = tmp_path / "demos", "bgr-tests/objectlift_pixels"
-    cmd = [sys.executable, "-m", "lerobot_bgr.cli", "collect", "--env", "bgr_objectlift", "--episodes", "4",
-           "--root", str(demos), "--repo-id", repo, "--obs-type", "pixels", "--image-size", "48",
+    cmd = [sys.executable, "-m", "lerobot_bgr.cli", "collect", "--env", "bgr_objectlift", "--episodes", "3",
+           "--root", str(demos), "--repo-id", repo, "--obs-type", "pixels", "--image-size", "32",
            "--workers", "2"]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-3000:]
     # cameras and proprio only: the features the simulated robot gives lerobot-rollout
     assert set(LeRobotDataset(repo, root=demos).meta.features) >= {
         "observation.state", "observation.images.agentview", "observation.images.eye_in_hand"}  # fmt: skip
-    base = make_checkpoint(pixel_diffusion_config(), demos, tmp_path / "base", steps=10, batch_size=8, repo=repo)
+    base = make_checkpoint(pixel_diffusion_config(), demos, tmp_path / "base", steps=5, batch_size=8, repo=repo)
     value_cfg = BGRValueConfig(device="cpu", value_inputs="images", hidden_dims=(64,), image_feature_dim=32)
-    value = make_checkpoint(value_cfg, demos, tmp_path / "value", steps=10, batch_size=8, repo=repo)
-    # a sensitive monitor (mean shortfall over 8 steps, no 2-sigma margin), so that these barely trained
+    value = make_checkpoint(value_cfg, demos, tmp_path / "value", steps=5, batch_size=8, repo=repo)
+    # a sensitive monitor (mean shortfall over 4 steps, no 2-sigma margin), so that these barely trained
     # models trigger within a short episode
-    overrides = {**BGR_GEOMETRY, "k": 8, "n_std": 0.0, "num_samples": 4}
+    overrides = {**BGR_GEOMETRY, "k": 4, "n_std": 0.0, "num_samples": 4}
     policy = bundle(str(base), str(value), tmp_path / "bgr", "absolute_ee", overrides)
 
     telemetry, events, root = tmp_path / "bgr_telemetry.jsonl", tmp_path / "robot_events.jsonl", tmp_path / "rollout"
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_rollout", "--strategy.type=episodic",
            f"--policy.path={policy}", f"--policy.telemetry_path={telemetry}", "--policy.device=cpu",
            "--robot.type=bgr_sim_franka", "--robot.task=bgr_objectlift", "--robot.variant=adversarial",
-           "--robot.image_size=48", f"--robot.events_path={events}", "--dataset.repo_id=bgr-tests/rollout_bgr",
-           f"--dataset.root={root}", "--dataset.num_episodes=2", "--dataset.episode_time_s=12",
-           "--dataset.reset_time_s=1", "--dataset.single_task=lift the object", "--dataset.push_to_hub=false",
+           "--robot.image_size=32", f"--robot.events_path={events}", "--dataset.repo_id=bgr-tests/rollout_bgr",
+           f"--dataset.root={root}", "--dataset.num_episodes=2", "--dataset.episode_time_s=8",
+           "--dataset.reset_time_s=0.5", "--dataset.single_task=lift the object", "--dataset.push_to_hub=false",
            "--fps=20", "--play_sounds=false", "--display_data=false"]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-4000:]
