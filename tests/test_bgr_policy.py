@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -288,8 +289,34 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
 }
 
 
-@pytest.mark.slow
+# one of each kind through the real CLIs (a top-level field, a nested part, a sub-checkpoint of the wrong type, a
+# missing path): each subprocess costs ~20 s of imports; every message is checked in-process below
+CLI_FLAGS = ["--policy.mode=foo", "--policy.action_space.type=velocity", "--policy.base_policy_path=VALUE",
+             "--policy.value_policy_path=/nonexistent"]  # fmt: skip
+
+
 @pytest.mark.parametrize("flag", sorted(BAD_FLAGS))
+def test_each_config_error_is_raised_when_the_policy_is_built(ckpts, flag):
+    base, value = ckpts
+    key, raw = flag.removeprefix("--policy.").split("=", 1)
+    paths = {"base_policy_path": base, "value_policy_path": value}
+    if key in paths:
+        paths[key] = value if raw == "VALUE" else raw
+        overrides = {}
+    else:
+        try:
+            parsed = json.loads(raw)
+        except json.JSONDecodeError:
+            parsed = raw
+        part, _, field = key.rpartition(".")
+        overrides = {part: {field: parsed}} if part else {key: parsed}
+    mode = overrides.pop("mode", "bgr")
+    with pytest.raises((ValueError, FileNotFoundError), match=re.escape(BAD_FLAGS[flag])):
+        make_bgr(paths["base_policy_path"], paths["value_policy_path"], mode=mode, **overrides)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flag", CLI_FLAGS)
 def test_lerobot_eval_shows_each_config_error(ckpts, tmp_path, flag):
     base, value = ckpts
     flag = flag.replace("VALUE", str(value))
@@ -304,8 +331,8 @@ def test_lerobot_eval_shows_each_config_error(ckpts, tmp_path, flag):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("flag", ["--policy.mode=foo", "--policy.action_space.type=velocity", "--policy.k=0"])
-def test_lerobot_train_shows_each_config_error(demos, ckpts, tmp_path, flag):
+def test_lerobot_train_shows_a_config_error(demos, ckpts, tmp_path):
+    flag = "--policy.action_space.type=velocity"
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=bgr",
            f"--policy.base_policy_path={ckpts[0]}", f"--policy.value_policy_path={ckpts[1]}",
            f"--dataset.repo_id={REPO}", f"--dataset.root={demos}", "--policy.device=cpu",
