@@ -84,7 +84,11 @@ def test_teleop_refuses_bad_device_output():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_type", ["bgr_caddy", "bgr_objectlift"])
+# SimObjectLift only in CI (~5 min each on 2 cores): it also runs select-adversarial; CaddyGrasp's collect ->
+# lerobot-train -> lerobot-eval runs in the smoke_franka benchmark test. BGR_ALL_FRANKA=1 runs both here.
+@pytest.mark.parametrize(
+    "env_type", ["bgr_caddy", "bgr_objectlift"] if os.environ.get("BGR_ALL_FRANKA") else ["bgr_objectlift"]
+)
 def test_collect_train_eval_on_franka_env(env_type, tmp_path):
     root = tmp_path / "demos"
     run(
