@@ -149,12 +149,22 @@ def test_affordance_outcomes_assign_attempts_in_the_caddys_frame():
     "preset,keys",
     [
         ("smoke", ["bgr_point/test"]),
-        ("smoke_franka", ["bgr_caddy/test", "bgr_objectlift/adversarial"]),
-        ("smoke_peers", ["bgr_so101/test", "bgr_fetch/test"]),
+        # one task of each multi-task preset in CI (each task costs minutes on 2 cores): CaddyGrasp (its grasp
+        # point figure) and Fetch; SimObjectLift and SO-101 go end to end in test_franka_pipeline / test_peer_envs
+        ("smoke_franka", ["bgr_caddy/test"]),
+        ("smoke_peers", ["bgr_fetch/test"]),
     ],
 )
-def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, preset, keys):
+def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch, preset, keys):
+    from dataclasses import replace
+
     from lerobot_bgr.cli import main
+    from lerobot_policy_bgr.benchmark_presets import PRESETS
+
+    full = PRESETS[preset]
+    tasks = {k.split("/")[0]: (k.split("/")[1],) for k in keys}
+    assert all(full.tasks[t] == v for t, v in tasks.items())  # the preset's own variants, only fewer tasks
+    monkeypatch.setitem(PRESETS, preset, replace(full, tasks=tasks))
 
     assert main(["benchmark", "--preset", preset, "--output", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
