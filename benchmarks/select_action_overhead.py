@@ -32,11 +32,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from point_policies import make_bgr, make_checkpoint, point_value_config, tiny_diffusion_config  # noqa: E402
-
-from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert  # noqa: E402
-from lerobot_bgr_envs.recording import record_demos  # noqa: E402
+from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
+from lerobot_bgr_envs.recording import record_demos
+from lerobot_policy_bgr.factory import make_bgr_policy
+from lerobot_policy_bgr.small_models import make_checkpoint, state_value_config, tiny_diffusion_config
 
 BUDGET_MS = 50.0  # one step of 20 Hz control
 
@@ -118,16 +117,16 @@ def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict):
         dcfg.noise_scheduler_type = scheduler
         dcfg.num_inference_steps = 10 if scheduler == "DDIM" else None
         torch.manual_seed(0)
-        make_checkpoint(dcfg, root, base)
+        make_checkpoint(dcfg, root, base, "local/point")
     tag = "_".join(f"{k}{v}" for k, v in value_overrides.items()) or "plain"
     value = tmp / f"value_{obs}_{tag}"
     if not value.exists():
-        vcfg = point_value_config()
+        vcfg = state_value_config()
         vcfg.value_inputs = "images" if pixels else "state"
         for k, v in value_overrides.items():
             setattr(vcfg, k, v)
         torch.manual_seed(0)
-        make_checkpoint(vcfg, root, value)
+        make_checkpoint(vcfg, root, value, "local/point")
     return base, value
 
 
@@ -168,9 +167,9 @@ def run(args) -> list[dict]:
                         if scheduler == "DDPM" and ("stride=2" in label or "48x48 +" in label or "N=3" in label):
                             continue  # DDPM-100: the main rows only (each step of it is slow here)
                         _, value = build(tmp, obs, scheduler, value_overrides)
-                        policy, pre, post = make_bgr(
-                            base, value, mode="bgr", num_samples=n or 1,
-                            env_kwargs={"obs_type": obs_type, "image_size": 84}, **overrides,
+                        policy, pre, post = make_bgr_policy(
+                            "bgr_point", "test", base, value, "bgr", {"num_samples": n or 1, **overrides},
+                            obs_type=obs_type, image_size=84,
                         )  # fmt: skip
                         policy.eval()
 

@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-import random
 from pathlib import Path
 
-import torch
 from lerobot.datasets import LeRobotDataset
-from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-from lerobot.policies.factory import make_policy, make_pre_post_processors
 
 from lerobot_bgr_envs.point import BGR_GEOMETRY, PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
-from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
+from lerobot_policy_bgr import small_models
+from lerobot_policy_bgr.small_models import tiny_diffusion_config
 
 REPO = "local/point"
-NORM = {"STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX", "VISUAL": "MEAN_STD"}
+point_value_config = small_models.state_value_config
+# tiny_diffusion_config and point_value_config are re-exported for the tests
+__all__ = ["tiny_diffusion_config", "point_value_config"]
 
 
 def record_point_demos(root: Path, episodes: int = 120, seed: int = 0) -> LeRobotDataset:
@@ -31,59 +29,11 @@ def record_point_demos(root: Path, episodes: int = 120, seed: int = 0) -> LeRobo
     return LeRobotDataset(REPO, root=root)
 
 
-def tiny_diffusion_config() -> DiffusionConfig:
-    return DiffusionConfig(
-        device="cpu",
-        horizon=16,
-        n_action_steps=8,
-        n_obs_steps=2,
-        down_dims=(32, 64, 128),
-        pretrained_backbone_weights=None,
-        use_group_norm=True,
-        noise_scheduler_type="DDIM",
-        num_inference_steps=10,
-        normalization_mapping=NORM,
-        optimizer_lr=1e-3,
-    )
-
-
-def point_value_config() -> BGRValueConfig:
-    return BGRValueConfig(device="cpu", value_inputs="state", hidden_dims=(128, 128), dropout=0.0)
-
-
-def _train(policy, pre, root: Path, steps: int, batch_size: int, lr: float, seed: int, repo: str) -> None:
-    if steps <= 0:
-        return
-    ds = LeRobotDataset(
-        repo, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(repo, root=root).meta)
-    )
-    items = [ds[i] for i in range(len(ds))]  # state-only data: keep it in memory for speed
-    rng = random.Random(seed)
-    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=lr)
-    policy.train()
-    for _ in range(steps):
-        batch = torch.utils.data.default_collate(rng.sample(items, batch_size))
-        loss, _ = policy.forward(pre(batch))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    policy.eval()
-
-
 def make_checkpoint(
     cfg, root: Path, out: Path, steps: int = 0, batch_size: int = 64, lr: float = 1e-3, seed: int = 0, repo: str = REPO
 ) -> Path:
-    """A lerobot-train-like pretrained_model dir (config, weights, processors) for ``cfg`` on the demos."""
-    torch.manual_seed(seed)
-    meta = LeRobotDataset(repo, root=root).meta
-    policy = make_policy(cfg, ds_meta=meta)
-    pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
-    _train(policy, pre, root, steps, batch_size, lr, seed, repo)
-    out.mkdir(parents=True, exist_ok=True)
-    policy.save_pretrained(out)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
-    return out
+    """:func:`lerobot_policy_bgr.small_models.make_checkpoint` on the point demos by default."""
+    return small_models.make_checkpoint(cfg, root, out, repo, steps=steps, batch_size=batch_size, lr=lr, seed=seed)
 
 
 # The geometry of the planar point robot, as bgr config overrides and as the equivalent CLI flags.

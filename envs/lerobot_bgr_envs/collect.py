@@ -24,6 +24,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from lerobot_bgr_envs.entry_points import load_object
+
 # env name -> (make_env(task, obs_type, image_size), make_expert(env, rng), max_steps, max_length)
 EXPERTS = {
     "bgr_point": ("lerobot_bgr_envs.point:make_env", "lerobot_bgr_envs.point:PointGoalsExpert", 150, 60),
@@ -58,13 +60,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep-shards", action="store_true", help="keep the per-episode shards afterwards")
 
 
-def _load(spec: str):
-    import importlib
-
-    module, name = spec.split(":")
-    return getattr(importlib.import_module(module), name)
-
-
 @dataclass(frozen=True)
 class Job:
     env: str
@@ -89,7 +84,7 @@ def run_job(job: Job) -> tuple[int, bool, int]:
     """One expert episode; writes its shard if kept. Returns (seed, kept, length)."""
     from lerobot_bgr_envs.recording import record_demos
 
-    make_env, make_expert = (_load(s) for s in EXPERTS[job.env][:2])
+    make_env, make_expert = (load_object(s) for s in EXPERTS[job.env][:2])
     max_steps, max_length = EXPERTS[job.env][2:]
     out = shard_dir(Path(job.shards), job.seed)
     if out.exists():

@@ -122,9 +122,9 @@ def _device(name: str, rs_env) -> object:
 
 
 def run(args: argparse.Namespace, device_factory: Callable | None = None) -> dict:
-    from lerobot_bgr_envs.collect import _load
+    from lerobot_bgr_envs.entry_points import load_object
 
-    env = _load(ENVS[args.env])(args.task, args.obs_type, args.image_size)
+    env = load_object(ENVS[args.env])(args.task, args.obs_type, args.image_size)
     device = (device_factory or _device)(args.device, env._rs)
     ds, result = record_teleop(
         env, DeviceTeleop(device, pos_scale=args.pos_scale), args.root, args.repo_id, args.episodes, seed=args.seed

@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lerobot_bgr.plots import plot_trace  # noqa: E402
 from lerobot_bgr.telemetry import StepRecord  # noqa: E402
+from lerobot_policy_bgr.benchmark_presets import METHODS  # noqa: E402
 
-METHODS = ("base", "interval", "bgr_no_skew", "bgr")
 COLORS = {"base": "gray", "interval": "tab:orange", "bgr_no_skew": "tab:cyan", "bgr": "tab:blue"}
 
 

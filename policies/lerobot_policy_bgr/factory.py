@@ -6,17 +6,11 @@ and policies here, so none of them reaches into another tool's internals.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from pathlib import Path
 
+from lerobot_bgr_envs.entry_points import load_object
 from lerobot_policy_bgr.benchmark_presets import TASKS
-
-
-def load_object(spec: str):
-    """``"module:Name"`` -> the object (the task tables name classes this way, so robosuite loads lazily)."""
-    module, name = spec.split(":")
-    return getattr(importlib.import_module(module), name)
 
 
 def trained_obs(config) -> dict:
