@@ -97,17 +97,24 @@ def record_teleop(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", required=True, choices=sorted(ENVS))
-    parser.add_argument("--task", default="train")
-    parser.add_argument("--device", default="keyboard", choices=("keyboard", "spacemouse"))
-    parser.add_argument("--episodes", type=int, required=True)
-    parser.add_argument("--root", type=Path, required=True)
-    parser.add_argument("--repo-id", required=True)
-    parser.add_argument("--obs-type", default="pixels_state")
-    parser.add_argument("--image-size", type=int, default=84)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--pos-scale", type=float, default=1.0)
-    parser.add_argument("--push-to-hub", action="store_true")
+    parser.add_argument("--env", required=True, choices=sorted(ENVS), help="which Franka task")
+    parser.add_argument("--task", default="train", help="task variant (demos come from train variants)")
+    parser.add_argument(
+        "--device",
+        default="keyboard",
+        choices=("keyboard", "spacemouse"),
+        help="robosuite's input device: keyboard (needs a display for pynput) or a 3Dconnexion SpaceMouse (hidapi)",
+    )
+    parser.add_argument("--episodes", type=int, required=True, help="successful demos to keep")
+    parser.add_argument("--root", type=Path, required=True, help="output dataset directory")
+    parser.add_argument("--repo-id", required=True, help="dataset repo id (any name when not pushing)")
+    parser.add_argument("--obs-type", default="pixels_state", help="state / pixels / pixels_state")
+    parser.add_argument("--image-size", type=int, default=84, help="side of the square camera images")
+    parser.add_argument("--seed", type=int, default=0, help="start state of the first episode (then +1 each)")
+    parser.add_argument(
+        "--pos-scale", type=float, default=1.0, help="scales the device's position input (finer or faster moves)"
+    )
+    parser.add_argument("--push-to-hub", action="store_true", help="push the finished dataset to the hub")
 
 
 def _device(name: str, rs_env) -> object:
