@@ -110,7 +110,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repo-id", required=True, help="dataset repo id (any name when not pushing)")
     parser.add_argument("--obs-type", default="pixels_state", help="state / pixels / pixels_state")
     parser.add_argument("--image-size", type=int, default=84, help="side of the square camera images")
-    parser.add_argument("--seed", type=int, default=0, help="start state of the first episode (then +1 each)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first attempt (attempt i: seed + i)")
     parser.add_argument(
         "--pos-scale", type=float, default=1.0, help="scales the device's position input (finer or faster moves)"
     )
