@@ -25,18 +25,10 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_bgr_envs.entry_points import load_object
+from lerobot_bgr_envs.tasks import TASKS
 
 # env name -> (make_env(task, obs_type, image_size), make_expert(env, rng), max_steps, max_length)
-EXPERTS = {
-    "bgr_point": ("lerobot_bgr_envs.point:make_env", "lerobot_bgr_envs.point:PointGoalsExpert", 150, 60),
-    # robosuite experts take 60-120 steps; slower demos (stalls, slips) are rejected as the paper does
-    "bgr_caddy": ("lerobot_bgr_envs.caddy:make_env", "lerobot_bgr_envs.experts:CaddyExpert", 250, 160),
-    "bgr_objectlift": ("lerobot_bgr_envs.objectlift:make_env", "lerobot_bgr_envs.experts:ObjectLiftExpert", 250, 130),
-    # the peer's PickPlaceController with a straight or arc carry: 45-65 steps
-    "bgr_so101": ("lerobot_bgr_envs.so101:make_env", "lerobot_bgr_envs.so101:SO101Expert", 150, 100),
-    # our scripted Fetch expert, straight or arc carry: 20-40 steps
-    "bgr_fetch": ("lerobot_bgr_envs.fetch:make_env", "lerobot_bgr_envs.fetch:FetchExpert", 150, 80),
-}
+EXPERTS = {k: (t.make_env, t.expert, t.max_demo_steps, t.max_demo_length) for k, t in TASKS.items()}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -11,6 +11,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from lerobot_bgr_envs import CADDY_ID, FETCH_ID, OBJECTLIFT_ID, POINT_ID, SO101_ID
 from lerobot_bgr_envs.point import TASKS as POINT_TASKS
+from lerobot_bgr_envs.tasks import TASKS
 
 
 @dataclass
@@ -51,7 +52,7 @@ class BGRPointEnv(_PluginEnv):
 
     task: str | None = "train"
     fps: int = 20
-    episode_length: int = 150
+    episode_length: int = TASKS["bgr_point"].horizon
     obs_type: str = "state"
     num_blocked: int = 2
     image_size: int = 32
@@ -166,7 +167,7 @@ class BGRCaddyEnv(_FrankaEnv):
     GYM_ID: ClassVar[str] = CADDY_ID
     ENV_CLASS: ClassVar[str] = "lerobot_bgr_envs.caddy:CaddyGraspEnv"
 
-    episode_length: int = 600
+    episode_length: int = TASKS["bgr_caddy"].horizon
     blocked: list[str] | None = None
 
     def _check_task_fields(self, env_cls) -> None:
@@ -188,7 +189,7 @@ class BGRObjectLiftEnv(_FrankaEnv):
     GYM_ID: ClassVar[str] = OBJECTLIFT_ID
     ENV_CLASS: ClassVar[str] = "lerobot_bgr_envs.objectlift:SimObjectLiftEnv"
 
-    episode_length: int = 400
+    episode_length: int = TASKS["bgr_objectlift"].horizon
     objects: list[str] | None = None
 
     def _check_task_fields(self, env_cls) -> None:
@@ -243,7 +244,7 @@ class BGRSO101Env(_PeerStateEnv):
     AGENT_DIM: ClassVar[int] = 17
 
     fps: int = 10  # the peer's control_dt of 0.1 s
-    episode_length: int = 200
+    episode_length: int = TASKS["bgr_so101"].horizon
 
 
 @EnvConfig.register_subclass("bgr_fetch")
@@ -258,4 +259,4 @@ class BGRFetchEnv(_PeerStateEnv):
     AGENT_DIM: ClassVar[int] = 10
 
     fps: int = 25  # the peer's 20 substeps of 2 ms
-    episode_length: int = 200
+    episode_length: int = TASKS["bgr_fetch"].horizon

@@ -20,8 +20,9 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from lerobot_bgr_envs.recording import dataset_features, obs_to_frame
+from lerobot_bgr_envs.tasks import TASKS
 
-ENVS = {"bgr_caddy": "lerobot_bgr_envs.caddy:make_env", "bgr_objectlift": "lerobot_bgr_envs.objectlift:make_env"}
+ENVS = {k: t.make_env for k, t in TASKS.items() if t.teleop}
 
 
 class DeviceTeleop:

@@ -8,28 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from lerobot_bgr_envs.tasks import TASKS  # the task registry: env config, geometry, horizon per env type
+
 METHODS = ("base", "interval", "bgr_no_skew", "bgr")
-
-
-@dataclass(frozen=True)
-class Task:
-    """How the benchmark builds one env type: its EnvConfig, bgr geometry, collection obs and horizon."""
-
-    config: str  # "module:EnvConfig class"
-    geometry: str  # "module:BGR_GEOMETRY"
-    horizon: int
-
-
-TASKS = {
-    "bgr_point": Task("lerobot_bgr_envs.configs:BGRPointEnv", "lerobot_bgr_envs.point:BGR_GEOMETRY", 150),
-    "bgr_caddy": Task("lerobot_bgr_envs.configs:BGRCaddyEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 600),
-    "bgr_objectlift": Task(
-        "lerobot_bgr_envs.configs:BGRObjectLiftEnv", "lerobot_bgr_envs.franka_env:BGR_GEOMETRY", 400
-    ),
-    # other projects' envs behind our wrappers (EE-delta actions); horizons of their registered ids
-    "bgr_so101": Task("lerobot_bgr_envs.configs:BGRSO101Env", "lerobot_bgr_envs.so101:BGR_GEOMETRY", 200),
-    "bgr_fetch": Task("lerobot_bgr_envs.configs:BGRFetchEnv", "lerobot_bgr_envs.fetch:BGR_GEOMETRY", 200),
-}
 
 
 @dataclass(frozen=True)

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> dict:
     import torch
     from lerobot.configs.policies import PreTrainedConfig
 
-    from lerobot_policy_bgr.benchmark_presets import TASKS
+    from lerobot_bgr_envs.tasks import TASKS
     from lerobot_policy_bgr.evaluate import evaluate
     from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn, trained_obs
 

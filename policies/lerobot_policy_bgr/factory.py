@@ -10,7 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lerobot_bgr_envs.entry_points import load_object
-from lerobot_policy_bgr.benchmark_presets import TASKS
+from lerobot_bgr_envs.tasks import TASKS
 
 
 def trained_obs(config) -> dict:
@@ -32,7 +32,7 @@ def env_config(env_type: str, variant: str, obs_type: str = "state", image_size:
     kw: dict = {"task": variant}
     if obs_type != "state":
         kw |= {"obs_type": obs_type, "image_size": image_size}
-    return load_object(TASKS[env_type].config)(**kw)
+    return load_object(TASKS[env_type].env_config)(**kw)
 
 
 def make_env_fn(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84) -> Callable:
