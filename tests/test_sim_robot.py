@@ -112,7 +112,7 @@ def test_lerobot_record_with_the_scripted_expert_then_lerobot_train(tmp_path):
     from lerobot.datasets import LeRobotDataset
 
     root, events, repo = tmp_path / "demos", tmp_path / "events.jsonl", "bgr-tests/sim_objectlift"
-    episode_s, reset_s = 12, 2
+    episode_s, reset_s = 15, 2  # the expert lifts within ~100 steps at 20 Hz; slower machines record fewer
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_record", "--robot.type=bgr_sim_franka",
            "--robot.task=bgr_objectlift", "--robot.image_size=48", f"--robot.episode_time_s={episode_s}",
            f"--robot.reset_time_s={reset_s}", f"--robot.events_path={events}", "--teleop.type=bgr_scripted_expert",
@@ -135,9 +135,10 @@ def test_lerobot_record_with_the_scripted_expert_then_lerobot_train(tmp_path):
     assert [e["scene"] for e in resets] == [0, 1] and [e["seed"] for e in resets] == [0, 1]
     for scene, n_frames in enumerate(lengths):
         steps = [e for e in log if e.get("scene") == scene and "step" in e]
-        # every recorded frame of episode i stepped scene i (the first may be the parked hold of a late un-park);
-        # no step of the reset phase reached the scene
-        assert n_frames - 1 <= len(steps) <= n_frames, (scene, n_frames, len(steps))
+        # every recorded frame of episode i stepped scene i: the robot's clock can only be late, so at most the
+        # first frame is the parked hold of a late un-park, and at most the first (unrecorded) step of the reset
+        # phase reached the old scene before its reset
+        assert n_frames - 1 <= len(steps) <= n_frames + 1, (scene, n_frames, len(steps))
     # the recorded actions are the expert's absolute targets: the arm descends and the gripper closes
     first = ds.hf_dataset.filter(lambda f: f["episode_index"] == 0)
     actions = np.stack([np.asarray(a) for a in first["action"]])

@@ -17,8 +17,9 @@ resets the scene by hand; here the robot does it, on either of two signals:
    episode from its first observation, as the recorder does from just before it; the first call once
    ``episode_time_s`` has passed belongs to the reset phase, so the scene resets there, and the arm stays parked
    (actions are held, not executed) until ``reset_time_s`` has passed since. Because the robot's clock starts after
-   the recorder's, it can only act late, never inside an episode: at worst a reset or un-park comes one control
-   step late, inside the unrecorded reset phase or as one still first frame.
+   the recorder's, it can only act late, never inside an episode: at worst a reset comes one control step late
+   (that unrecorded reset-phase step still moves the old scene) or an un-park does (the episode's first frame is a
+   still one).
 
 Success is latched per scene; frames after it are the robot holding still. Neither it nor the scene index fits a
 LeRobot dataset column (rollout keeps only ``.pos`` / ``.vel`` scalars), so ``events_path`` logs them per step.
