@@ -1,4 +1,18 @@
+import os
+
+import pytest
 import torch
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``full`` run only with ``BGR_FULL_SUITE=1`` (they would put CI past its time limit; what they
+    exercise is covered there by lighter tests, named at each)."""
+    if os.environ.get("BGR_FULL_SUITE") == "1":
+        return
+    skip = pytest.mark.skip(reason="a `full` test: BGR_FULL_SUITE=1 runs it")
+    for item in items:
+        if "full" in item.keywords:
+            item.add_marker(skip)
 
 
 def gaussian_bins(centre_progress, std_bins: float = 1.5, num_bins: int = 50) -> torch.Tensor:

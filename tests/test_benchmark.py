@@ -148,7 +148,8 @@ def test_affordance_outcomes_assign_attempts_in_the_caddys_frame():
 @pytest.mark.parametrize(
     "preset,keys",
     [
-        ("smoke", ["bgr_point/test"]),
+        # CI runs this preset itself (README command 1); here it is a `full` test
+        pytest.param("smoke", ["bgr_point/test"], marks=pytest.mark.full),
         # one task of each multi-task preset in CI (each task costs minutes on 2 cores): CaddyGrasp (its grasp
         # point figure) and Fetch; SimObjectLift and SO-101 go end to end in test_franka_pipeline / test_peer_envs
         ("smoke_franka", ["bgr_caddy/test"]),

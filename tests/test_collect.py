@@ -184,7 +184,8 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
     )  # fmt: skip
     shards = tmp_path / "demos.shards"
     deadline = time.time() + 300
-    while time.time() < deadline and len(list(shards.glob("seed-*/meta/episodes"))) < 3:
+    # interrupt after the first finished episode: waiting for more let a loaded machine finish all 12 first
+    while time.time() < deadline and not list(shards.glob("seed-*/meta/episodes")):
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     t0 = time.time()

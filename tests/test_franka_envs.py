@@ -250,6 +250,7 @@ def test_env_configs_map_features_for_lerobot():
 
 
 @pytest.mark.slow
+@pytest.mark.full  # 3 min each; in CI every collect run needs the experts to succeed (slow demos are rejected)
 @pytest.mark.parametrize("cls,expert", [(CaddyGraspEnv, CaddyExpert), (SimObjectLiftEnv, ObjectLiftExpert)])
 def test_expert_success_on_train_variants(cls, expert):
     env = cls("train")

@@ -84,11 +84,9 @@ def test_teleop_refuses_bad_device_output():
 
 
 @pytest.mark.slow
-# SimObjectLift only in CI (~5 min each on 2 cores): it also runs select-adversarial; CaddyGrasp's collect ->
-# lerobot-train -> lerobot-eval runs in the smoke_franka benchmark test. BGR_ALL_FRANKA=1 runs both here.
-@pytest.mark.parametrize(
-    "env_type", ["bgr_caddy", "bgr_objectlift"] if os.environ.get("BGR_ALL_FRANKA") else ["bgr_objectlift"]
-)
+# SimObjectLift in CI (~4 min; it also runs select-adversarial); CaddyGrasp's collect -> lerobot-train ->
+# lerobot-eval runs there in the smoke_franka benchmark test, so here it is a `full` test
+@pytest.mark.parametrize("env_type", [pytest.param("bgr_caddy", marks=pytest.mark.full), "bgr_objectlift"])
 def test_collect_train_eval_on_franka_env(env_type, tmp_path):
     root = tmp_path / "demos"
     run(

@@ -17,13 +17,14 @@ PEERS = {  # env type -> (wrapper, demos, fps, monitor look-back k)
     "bgr_so101": ("lerobot_bgr_envs.so101:SO101PickPlaceEnv", 30, 10, 10),
     "bgr_fetch": ("lerobot_bgr_envs.fetch:FetchPickPlaceEnv", 30, 25, 8),
 }
-# CI runs the SO-101 one (8-20 min on 2 cores each); Fetch's wrapper has its own tests (test_fetch.py) and goes
-# through collect -> lerobot-train -> lerobot-eval in the smoke_peers benchmark test; run it with BGR_ALL_PEERS=1
-CI_PEERS = sorted(PEERS) if os.environ.get("BGR_ALL_PEERS") else ["bgr_so101"]
+# 8-20 min each on 2 cores: `full` tests. In CI the delta_ee action space goes end to end through the smoke_peers
+# benchmark test (Fetch: collect -> lerobot-train -> lerobot-eval --policy.type=bgr), its closed-loop recovery in
+# test_closed_loop.py, and each wrapper's quirks in test_so101.py / test_fetch.py
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_type", CI_PEERS)
+@pytest.mark.full
+@pytest.mark.parametrize("env_type", sorted(PEERS))
 def test_bgr_on_ee_deltas_collect_train_eval(env_type, tmp_path):
     import importlib
 
