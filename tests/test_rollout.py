@@ -10,11 +10,12 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 
 import pytest
 import torch
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-from point_policies import make_checkpoint
+from point_policies import make_checkpoint, tiny_diffusion_config
 
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 
@@ -22,18 +23,12 @@ CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
 
 
 def pixel_diffusion_config() -> DiffusionConfig:
-    return DiffusionConfig(
-        device="cpu",
-        horizon=16,
-        n_action_steps=8,
-        n_obs_steps=2,
-        down_dims=(32, 64, 128),
+    """The tiny base with a camera crop, LeRobot's default normalisation and DDIM-5."""
+    return replace(
+        tiny_diffusion_config(),
         crop_shape=(28, 28),
-        pretrained_backbone_weights=None,
-        use_group_norm=True,
-        noise_scheduler_type="DDIM",
         num_inference_steps=5,
-        optimizer_lr=1e-3,
+        normalization_mapping=DiffusionConfig().normalization_mapping,
     )
 
 

@@ -13,9 +13,9 @@ import numpy as np
 from lerobot.teleoperators.teleoperator import Teleoperator
 
 from lerobot_bgr_envs.config_scripted_expert import BGRScriptedExpertConfig
-from lerobot_bgr_envs.sim_franka import connected_sim_franka
-
-EE_ACTIONS = ("x", "y", "z", "rx", "ry", "rz", "gripper")
+from lerobot_bgr_envs.entry_points import load_object
+from lerobot_bgr_envs.sim_franka import EE_ACTIONS, connected_sim_franka
+from lerobot_bgr_envs.tasks import TASKS
 
 
 class BGRScriptedExpert(Teleoperator):
@@ -73,11 +73,8 @@ class BGRScriptedExpert(Teleoperator):
         return {f"{n}.pos": float(v) for n, v in zip(EE_ACTIONS, action, strict=True)}
 
     def _make_expert(self, robot):
-        from lerobot_bgr_envs.experts import CaddyExpert, ObjectLiftExpert
-
         rng = np.random.default_rng(self.config.seed + robot.scene)
-        expert = CaddyExpert if robot.config.task == "bgr_caddy" else ObjectLiftExpert
-        return expert(robot.env, rng)
+        return load_object(TASKS[robot.config.task].expert)(robot.env, rng)
 
     def send_feedback(self, feedback: dict) -> None:
         pass

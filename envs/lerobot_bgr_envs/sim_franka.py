@@ -35,9 +35,13 @@ import numpy as np
 from lerobot.robots.robot import Robot
 
 from lerobot_bgr_envs.config_sim_franka import BGRSimFrankaConfig
+from lerobot_bgr_envs.entry_points import load_object
+from lerobot_bgr_envs.tasks import TASKS
 
 EE_STATE = ("ee_x", "ee_y", "ee_z", "ee_rx", "ee_ry", "ee_rz", "gripper_width")
 JOINT_STATE = tuple(f"joint_{i}" for i in range(7)) + ("gripper_width",)
+EE_ACTIONS = ("x", "y", "z", "rx", "ry", "rz", "gripper")  # FrankaGymEnv.action_names, known before connect
+JOINT_ACTIONS = tuple(f"joint_{i}" for i in range(7)) + ("gripper",)
 CAMERA_NAMES = ("agentview", "eye_in_hand")
 
 _CONNECTED: dict[str | None, BGRSimFranka] = {}
@@ -66,7 +70,6 @@ class BGRSimFranka(Robot):
         size = config.image_size
         self.cameras = {cam: (size, size, 3) for cam in CAMERA_NAMES} if size else {}
         self._obs: dict = {}
-        self._last_action: np.ndarray | None = None
         self._episode_t0: float | None = None  # the robot's clock for the current episode / reset phase
         self._reset_t0: float | None = None
         self._log = None
@@ -78,9 +81,7 @@ class BGRSimFranka(Robot):
 
     @property
     def action_names(self) -> tuple[str, ...]:
-        if self.config.control == "joint":
-            return tuple(f"joint_{i}" for i in range(7)) + ("gripper",)
-        return ("x", "y", "z", "rx", "ry", "rz", "gripper")
+        return JOINT_ACTIONS if self.config.control == "joint" else EE_ACTIONS
 
     @cached_property
     def observation_features(self) -> dict:
@@ -139,13 +140,7 @@ class BGRSimFranka(Robot):
             control=cfg.control,
             hold_steps=cfg.hold_steps,
         )
-        if cfg.task == "bgr_caddy":
-            from lerobot_bgr_envs.caddy import CaddyGraspEnv
-
-            return CaddyGraspEnv(**kw)
-        from lerobot_bgr_envs.objectlift import SimObjectLiftEnv
-
-        return SimObjectLiftEnv(**kw)
+        return load_object(TASKS[cfg.task].env_class)(**kw)
 
     # -------------------------------------------------------------------------------------------- scene
     def reset_scene(self) -> None:
@@ -153,7 +148,7 @@ class BGRSimFranka(Robot):
         self.scene += 1
         seed = self.config.seed + self.scene
         self._obs, _ = self.env.reset(seed=seed)
-        self.step_in_scene, self.solved_at, self._last_action = 0, None, None
+        self.step_in_scene, self.solved_at = 0, None
         self._event({"scene": self.scene, "reset": True, "seed": seed})
 
     @property
@@ -199,7 +194,6 @@ class BGRSimFranka(Robot):
             return action
         vec = np.array([float(action[k]) for k in self.action_features], dtype=np.float32)
         self._obs, _, _, _, info = self.env.step(vec)
-        self._last_action = vec
         self.step_in_scene += 1
         if info["is_success"] and self.solved_at is None:
             self.solved_at = self.step_in_scene
