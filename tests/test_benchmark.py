@@ -51,6 +51,17 @@ def test_every_preset_names_variants_its_envs_accept():
         }, name
 
 
+def test_tasks_flag_runs_part_of_a_preset_and_names_a_task_it_lacks():
+    from lerobot_policy_bgr.benchmark import select_tasks
+    from lerobot_policy_bgr.benchmark_presets import PRESETS
+
+    peers = PRESETS["quick_peers"]
+    assert select_tasks(peers, ["bgr_fetch"]).tasks == {"bgr_fetch": ("train", "test")}
+    assert select_tasks(peers, None) is peers
+    with pytest.raises(SystemExit, match="bgr_caddy not in this preset"):
+        select_tasks(peers, ["bgr_caddy"])
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 12), st.integers(0, 12))
 def test_sign_test_matches_enumerating_every_sequence_of_discordant_pairs(wins, losses):

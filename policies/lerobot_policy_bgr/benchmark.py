@@ -16,7 +16,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS, Preset
@@ -27,6 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     parser.add_argument("--output", type=Path, required=True, help="working and results directory")
     parser.add_argument("--data-root", type=Path, default=None, help="reuse demo datasets under this directory")
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=None,
+        metavar="ENV_TYPE",
+        help="run only these of the preset's tasks (e.g. bgr_fetch); default: all of them",
+    )
     parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
     parser.add_argument(
         "--calibration-seed",
@@ -253,6 +260,16 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
     return out
 
 
+def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
+    """The preset restricted to ``tasks`` (its own order kept); an env type the preset lacks is an error."""
+    if not tasks:
+        return preset
+    unknown = sorted(set(tasks) - set(preset.tasks))
+    if unknown:
+        raise SystemExit(f"--tasks: {', '.join(unknown)} not in this preset (it has: {', '.join(preset.tasks)})")
+    return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})
+
+
 def run(args: argparse.Namespace) -> dict:
     import torch
 
@@ -261,7 +278,7 @@ def run(args: argparse.Namespace) -> dict:
     from lerobot_policy_bgr.evaluate import summarize
 
     torch.set_num_threads(1)
-    preset = PRESETS[args.preset]
+    preset = select_tasks(PRESETS[args.preset], getattr(args, "tasks", None))
     out: Path = args.output
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
