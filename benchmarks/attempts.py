@@ -17,13 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.benchmark_report import (
-    METHODS,
-    affordance_outcomes,
-    attempt_lengths,
-    attempt_outcomes,
-    cut_successes,
-)
+from lerobot_policy_bgr.attempts import affordance_outcomes, attempt_lengths, attempt_outcomes, cut_successes
+from lerobot_policy_bgr.benchmark_presets import METHODS
 
 
 def main() -> None:

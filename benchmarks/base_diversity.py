@@ -22,9 +22,8 @@ import torch
 from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
-from lerobot_bgr_envs.caddy import DEFAULT_BLOCKED
+from lerobot_bgr_envs.caddy_geometry import DEFAULT_BLOCKED, nearest_affordance, to_caddy_frame
 from lerobot_policy_bgr.benchmark import PRESETS, preset_obs, trained_checkpoints
-from lerobot_policy_bgr.benchmark_report import nearest_affordance, to_caddy_frame
 from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_policy_bgr.attempts import mean_attempt_gap
 from lerobot_policy_bgr.benchmark import EvalJob, log_line, run_jobs, trained_checkpoints
 from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS
-from lerobot_policy_bgr.benchmark_report import matched_pairs, mean_attempt_gap, wilson
+from lerobot_policy_bgr.benchmark_stats import matched_pairs, wilson
 
 
 def main() -> None:

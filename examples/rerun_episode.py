@@ -37,12 +37,12 @@ def episode(policy, pre, post, env, seed: int, horizon: int, frame_every: int) -
         if step % frame_every == 0:
             rr.set_time("step", sequence=step)
             rr.log("env0/camera/agentview", rr.Image(env.render()))
-        recovering = bool(policy.controller.recovering[0])
+        record = policy.telemetry[-1]  # what BGR decided at this step (one env)
         obs, _, terminated, _, info = env.step(action)
-        policy_steps += not recovering
+        policy_steps += not record.recovering
         if info["is_success"] or terminated or policy_steps >= horizon:
-            return bool(info["is_success"]), len(policy.controller.trigger_steps[0])
-    return False, len(policy.controller.trigger_steps[0])
+            break
+    return bool(info["is_success"]), sum(r.triggered for r in policy.telemetry)
 
 
 def main() -> None:

@@ -202,8 +202,14 @@ class BGRController:
         clearance: Tensor | None = None,
         triggered=None,
         recovery_outcomes: list[str] | None = None,
+        recovering: Tensor | None = None,
+        positions: Tensor | None = None,
     ) -> list[StepRecord]:
-        """Telemetry for the step just observed, one record per env (see :class:`StepRecord`)."""
+        """Telemetry for the step just observed, one record per env (see :class:`StepRecord`).
+
+        ``recovering`` says which envs executed a recovery action this step (default: those still recovering
+        now); ``positions`` ``[num_envs, P]`` are the observed positions the step was judged by."""
+        recovering = self.recovering if recovering is None else recovering
         mon = self.trigger if isinstance(self.trigger, ProgressMonitor) else None
         out = []
         for i in range(self.num_envs):
@@ -215,11 +221,12 @@ class BGRController:
                     delta_upper_bound=float(mon.last_upper_bound[i]) if mon else float("nan"),
                     threshold=float(mon.threshold[i]) if mon else float("nan"),
                     triggered=bool(triggered[i]) if triggered is not None else False,
-                    recovering=bool(self.recovering[i]),
+                    recovering=bool(recovering[i]),
                     chosen_candidate=int(chosen[i]) if chosen is not None and chosen[i] >= 0 else -1,
                     min_distance=float(clearance[i]) if clearance is not None else float("nan"),
                     num_avoid=int(self.memory.counts[i]),
                     recovery_outcome=recovery_outcomes[i] if recovery_outcomes is not None else "",
+                    position=tuple(float(x) for x in positions[i]) if positions is not None else (),
                 )
             )
         return out

@@ -174,5 +174,5 @@ class BGRStepLoop:
             source = "recovery" if recovering[bad].all() else "base policy"
             raise ValueError(f"the {source} produced a non-finite action for env {bad}")
         self.last_action = actions.clone()
-        records = ctrl.records(chosen, clearance, triggered, outcomes)
+        records = ctrl.records(chosen, clearance, triggered, outcomes, recovering, observed)
         return StepOutput(actions, triggered, recovering, need, counts, chunks, points, chosen, records)

@@ -13,6 +13,9 @@ class StepRecord:
     ``delta_upper_bound`` is NaN until the monitor holds k steps of the current attempt; ``chosen_candidate``
     is -1 and ``min_distance`` NaN at steps where no chunk was sampled (mid-chunk or recovering);
     ``min_distance`` is the chosen chunk's squared clearance from the avoidance set (inf when it is empty).
+    ``recovering`` is whether this step's action is a recovery action (true at the trigger step and at the step
+    a recovery ended). ``position`` is the observed position BGR judged the step by (the action space's
+    position dims, in state units, unscaled): at a trigger, the failure point it remembers.
     """
 
     env_index: int
@@ -28,6 +31,12 @@ class StepRecord:
     # at the step a closed-loop recovery ended: "home", "budget" (step budget spent) or "blocked" (the robot
     # stopped following its commands); "" at every other step
     recovery_outcome: str = ""
+    position: tuple[float, ...] = ()
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StepRecord:
+        """The inverse of :meth:`to_dict` (JSON gives lists; ``position`` is stored as a tuple)."""
+        return cls(**{**d, "position": tuple(d.get("position", ()))})

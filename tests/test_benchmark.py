@@ -6,18 +6,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lerobot_policy_bgr.benchmark import METHODS
-from lerobot_policy_bgr.benchmark_report import (
+from lerobot_policy_bgr.attempts import (
     affordance_outcomes,
     attempt_gaps,
     attempt_lengths,
     attempt_outcomes,
     cut_successes,
-    matched_pairs,
     mean_attempt_gap,
-    sign_test,
-    wilson,
 )
+from lerobot_policy_bgr.benchmark import METHODS
+from lerobot_policy_bgr.benchmark_stats import matched_pairs, sign_test, wilson
 from lerobot_policy_bgr.evaluate import EpisodeOutcome, summarize
 
 
@@ -130,7 +128,7 @@ def test_attempt_lengths_and_cut_successes():
 def test_affordance_outcomes_assign_attempts_in_the_caddys_frame():
     import math
 
-    from lerobot_bgr_envs.caddy import AFFORDANCES
+    from lerobot_bgr_envs.caddy_geometry import AFFORDANCES
 
     yaw, pos = math.radians(90), (0.1, -0.05)
     c, s_ = math.cos(yaw), math.sin(yaw)

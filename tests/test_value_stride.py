@@ -63,8 +63,8 @@ def test_strided_scoring_runs_the_head_on_one_env_in_s_and_triggers_by_the_rule(
         mine = [r for r in records if r.env_index == e]
         attempt: dict[int, torch.Tensor] = {}
         for r in mine:
-            # recovering when the step was judged: still (not just triggered), or its recovery ended this step
-            was_recovering = (r.recovering and not r.triggered) or bool(r.recovery_outcome)
+            # a recovery step (not the trigger step, which was judged) is not judged
+            was_recovering = r.recovering and not r.triggered
             judged = (r.step + e) % stride == 0 and not was_recovering
             assert np.isnan(r.value_mean) != judged, (e, r.step)
             want = False

@@ -9,43 +9,25 @@ handle toward a free rim is not stopped), and absent from every observation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from robosuite.models.objects import CompositeObject
 from robosuite.utils.mjcf_utils import add_to_dict
 
+from lerobot_bgr_envs.caddy_geometry import (
+    AFFORDANCE_NAMES,
+    AFFORDANCES,
+    DEFAULT_BLOCKED,
+    DENSITY,
+    HANDLE_TOP,
+    TAB,
+    TRAY,
+    WALL,
+    Affordance,
+)
 from lerobot_bgr_envs.franka_env import FrankaGymEnv
 from lerobot_bgr_envs.robosuite_task import FrankaTableTask, StartState
 
 TASKS = ("train", "test")
-DEFAULT_BLOCKED = ("center_handle", "left_end_handle")  # the paper blocks two; which two it does not say
-
-# Caddy geometry (metres, caddy frame: origin at the bottom centre, x across, y along the tray)
-TRAY = (0.10, 0.16, 0.035)  # half sizes of the tray (20 x 32 x 7 cm)
-WALL = 0.005
-HANDLE_TOP = 0.17  # centre carry handle height
-TAB = (0.015, 0.04, 0.008)  # half sizes of the pan-style end handles
-DENSITY = 170.0  # ~0.26 kg in total: light enough that end-handle grasps do not roll out of the pinch
-
-
-@dataclass(frozen=True)
-class Affordance:
-    """A grasp: point in the caddy frame; fingers close along the caddy's x axis at every affordance."""
-
-    name: str
-    point: tuple[float, float, float]
-    half_length: float  # extent along the caddy's y axis (the barrier covers it)
-
-
-AFFORDANCES = (
-    Affordance("center_handle", (0.0, 0.0, HANDLE_TOP - 0.008), 0.066),
-    Affordance("left_end_handle", (0.0, -(TRAY[1] + TAB[1]), 2 * TRAY[2] - 0.012), TAB[1]),
-    Affordance("right_end_handle", (0.0, TRAY[1] + TAB[1], 2 * TRAY[2] - 0.012), TAB[1]),
-    Affordance("left_rim", (-(TRAY[0] - WALL), 0.12, 2 * TRAY[2] - 0.02), 0.03),
-    Affordance("right_rim", (TRAY[0] - WALL, -0.12, 2 * TRAY[2] - 0.02), 0.03),
-)
-AFFORDANCE_NAMES = tuple(a.name for a in AFFORDANCES)
 # A barrier is a thin slab over its affordance: wider than the open fingers across (they straddle the part),
 # as long as the part plus a finger width, ``BARRIER_CLEARANCE`` above the grasp point. Small and low, so it
 # stops fingers reaching around that affordance but not the arm on its way to another one. At 5 cm the centre

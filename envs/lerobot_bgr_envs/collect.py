@@ -53,6 +53,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 @dataclass(frozen=True)
+class CollectRequest:
+    """One collection, as ``lerobot-bgr collect``'s flags give it (``videos`` is ``not --no-videos``)."""
+
+    env: str  # env type (a key of the task registry)
+    episodes: int  # demos to keep
+    root: Path  # output dataset directory
+    repo_id: str  # dataset repo id (any name when not pushing)
+    task: str = "train"  # task variant
+    obs_type: str = "state"  # state / pixels_state (env-dependent)
+    image_size: int = 84
+    control: str = "ee"  # Franka tasks: "joint" relabels demos for a joint-position policy
+    workers: int = 1
+    seed: int = 0  # first candidate seed
+    videos: bool = True  # camera frames as video (else images)
+    push_to_hub: bool = False
+    keep_shards: bool = False
+
+
+@dataclass(frozen=True)
 class Job:
     env: str
     task: str
@@ -118,17 +137,17 @@ def _read_log(path: Path) -> dict[int, dict]:
 OPTION_KEYS = ("env", "task", "obs_type", "image_size", "control", "seed", "repo_id", "use_videos")
 
 
-def _options(args: argparse.Namespace) -> dict:
-    """What makes two collections the same dataset (``--episodes`` may grow; ``--workers`` does not matter)."""
+def _options(req: CollectRequest) -> dict:
+    """What makes two collections the same dataset (``episodes`` may grow; ``workers`` does not matter)."""
     return {
-        "env": args.env,
-        "task": args.task,
-        "obs_type": args.obs_type,
-        "image_size": args.image_size,
-        "control": getattr(args, "control", "ee"),
-        "seed": args.seed,
-        "repo_id": args.repo_id,
-        "use_videos": not args.no_videos,
+        "env": req.env,
+        "task": req.task,
+        "obs_type": req.obs_type,
+        "image_size": req.image_size,
+        "control": req.control,
+        "seed": req.seed,
+        "repo_id": req.repo_id,
+        "use_videos": req.videos,
     }
 
 
@@ -190,21 +209,47 @@ def _ignore_sigint() -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
-    if args.episodes < 1 or args.workers < 1:
+    """``lerobot-bgr collect``: the parsed flags as a :class:`CollectRequest`."""
+    return collect(
+        CollectRequest(
+            env=args.env,
+            episodes=args.episodes,
+            root=args.root,
+            repo_id=args.repo_id,
+            task=args.task,
+            obs_type=args.obs_type,
+            image_size=args.image_size,
+            control=args.control,
+            workers=args.workers,
+            seed=args.seed,
+            videos=not args.no_videos,
+            push_to_hub=args.push_to_hub,
+            keep_shards=args.keep_shards,
+        )
+    )
+
+
+def collect(req: CollectRequest) -> dict:
+    """Collect ``req.episodes`` kept expert demos into a LeRobotDataset at ``req.root``; returns its manifest.
+
+    Resumable: each episode is a shard under ``<root>.shards`` logged as it finishes; a rerun with the same
+    options continues, one with other options is refused, naming the difference.
+    """
+    if req.episodes < 1 or req.workers < 1:
         raise SystemExit("--episodes and --workers must be >= 1")
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.aggregate import aggregate_datasets
 
-    root: Path = args.root
+    root: Path = req.root
     shards = root.with_name(root.name + ".shards")
-    options = _options(args)
+    options = _options(req)
     manifest = _check_root(root, shards, options)
     if manifest is not None:
-        if manifest["episodes"] >= args.episodes:
-            print(f"{root} already holds {manifest['episodes']} {args.env}/{args.task} demos; nothing to do")
+        if manifest["episodes"] >= req.episodes:
+            print(f"{root} already holds {manifest['episodes']} {req.env}/{req.task} demos; nothing to do")
             return manifest
         raise SystemExit(
-            f"{root} holds {manifest['episodes']} demos, fewer than --episodes {args.episodes}: collect into another "
+            f"{root} holds {manifest['episodes']} demos, fewer than --episodes {req.episodes}: collect into another "
             f"--root (a finished dataset is not extended)"
         )
     shards.mkdir(parents=True, exist_ok=True)
@@ -214,20 +259,20 @@ def run(args: argparse.Namespace) -> dict:
     # a logged kept seed whose shard vanished (or was never finalised) is simply redone
     log = {s: r for s, r in log.items() if not r["kept"] or (shard_dir(shards, s) / "meta" / "episodes").exists()}
     kept = sorted(s for s, r in log.items() if r["kept"])
-    bar = tqdm(total=args.episodes, initial=min(len(kept), args.episodes), desc=f"{args.env}/{args.task} demos")
-    next_seed = args.seed
+    bar = tqdm(total=req.episodes, initial=min(len(kept), req.episodes), desc=f"{req.env}/{req.task} demos")
+    next_seed = req.seed
     job_args = dict(
-        env=args.env,
-        task=args.task,
-        obs_type=args.obs_type,
-        image_size=args.image_size,
-        control=options["control"],
-        use_videos=not args.no_videos,
-        repo_id=args.repo_id,
+        env=req.env,
+        task=req.task,
+        obs_type=req.obs_type,
+        image_size=req.image_size,
+        control=req.control,
+        use_videos=req.videos,
+        repo_id=req.repo_id,
         shards=str(shards),
     )
     # not multiprocessing.Pool: its daemonic workers may not start the processes LeRobot encodes videos with
-    pool = ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(req.workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
     futures = []
     log_file = open(log_path, "a")  # closed below, also on Ctrl-C
 
@@ -240,10 +285,10 @@ def run(args: argparse.Namespace) -> dict:
             bar.update(1)
 
     try:
-        while len([s for s in kept if s >= args.seed]) < args.episodes:
-            missing = args.episodes - len([s for s in kept if s >= args.seed])
+        while len([s for s in kept if s >= req.seed]) < req.episodes:
+            missing = req.episodes - len([s for s in kept if s >= req.seed])
             batch = []
-            while len(batch) < max(missing, args.workers):
+            while len(batch) < max(missing, req.workers):
                 if next_seed not in log:
                     batch.append(Job(seed=next_seed, **job_args))
                 next_seed += 1
@@ -258,21 +303,21 @@ def run(args: argparse.Namespace) -> dict:
                 record(*f.result())
         log_file.close()
         bar.close()
-        done = len([s for s in kept if s >= args.seed])
+        done = len([s for s in kept if s >= req.seed])
         raise SystemExit(
-            f"interrupted: {done} of {args.episodes} demos are kept in {shards}; rerun to continue"
+            f"interrupted: {done} of {req.episodes} demos are kept in {shards}; rerun to continue"
         ) from None
     log_file.close()
     pool.shutdown()
     bar.close()
-    chosen = sorted(s for s in kept if s >= args.seed)[: args.episodes]
+    chosen = sorted(s for s in kept if s >= req.seed)[: req.episodes]
     rejected = sorted(s for s, r in log.items() if not r["kept"] and s <= chosen[-1])
     if root.exists():  # empty, or left by an interrupted aggregation (the shards are all still there)
         shutil.rmtree(root)
     print(f"aggregating {len(chosen)} demos into {root} ({len(rejected)} rejected attempts)")
     aggregate_datasets(
-        repo_ids=[args.repo_id] * len(chosen),
-        aggr_repo_id=args.repo_id,
+        repo_ids=[req.repo_id] * len(chosen),
+        aggr_repo_id=req.repo_id,
         roots=[shard_dir(shards, s) for s in chosen],
         aggr_root=root,
     )
@@ -284,8 +329,8 @@ def run(args: argparse.Namespace) -> dict:
     }
     # written last: a root without it is an unfinished aggregation, redone by the next run
     (root / "meta" / "bgr_collect.json").write_text(json.dumps(manifest, indent=2))
-    if not args.keep_shards:
+    if not req.keep_shards:
         shutil.rmtree(shards)
-    if args.push_to_hub:
-        LeRobotDataset(args.repo_id, root=root).push_to_hub()
+    if req.push_to_hub:
+        LeRobotDataset(req.repo_id, root=root).push_to_hub()
     return manifest

@@ -182,7 +182,8 @@ class EvalJob:
         trace = None
         if self.method == "bgr":
             # the last batch's records, cut where each episode ended (finished envs keep stepping)
-            ends = [o.steps for o in outcomes[-self.preset.batch_size :]][-len(policy.controller.recoveries) :]
+            last_batch = len(self.eval_seeds) % self.preset.batch_size or self.preset.batch_size
+            ends = [o.steps for o in outcomes[-last_batch:]]
             trace = [r.to_dict() for r in policy.telemetry if r.step < ends[r.env_index]]
         return outcomes, trace
 
@@ -271,81 +272,100 @@ def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
 
 
 def run(args: argparse.Namespace) -> dict:
+    """``lerobot-bgr benchmark``: the parsed flags passed to :func:`benchmark`."""
+    return benchmark(
+        select_tasks(PRESETS[args.preset], getattr(args, "tasks", None)),
+        args.output,
+        preset_name=args.preset,
+        data_root=args.data_root,
+        eval_seed=args.eval_seed,
+        calibration_seed=args.calibration_seed,
+        workers=args.workers,
+    )
+
+
+METRICS = (
+    "success",
+    "time_to_success",
+    "time_to_success_with_recovery",
+    "recoveries",
+    "detection_delay",
+    "unflagged_triggers",
+)
+
+
+def collect_demos(preset: Preset, env_type: str, data_root: Path) -> Path:
+    """The preset's expert demos of ``env_type``/train under ``data_root`` (reused when already collected)."""
+    from lerobot_bgr_envs.collect import CollectRequest, collect
+
+    demos = preset.num_demos(env_type)
+    data = data_root / f"{env_type}_train_{demos}_{preset.obs_type}"
+    log_line(f"demos: {demos} expert episodes of {env_type}/train -> {data}")
+    collect(
+        CollectRequest(
+            env=env_type,
+            episodes=demos,
+            root=data,
+            repo_id=f"local/{data.name}",
+            obs_type=preset.obs_type,
+            image_size=preset.image_size,
+            workers=2,
+            videos=preset.obs_type != "state",
+        )
+    )
+    return data
+
+
+def train_models(preset: Preset, env_type: str, data: Path, out: Path) -> dict[int, tuple[Path, Path]]:
+    """``{model seed: (base checkpoint, value checkpoint)}``, trained with ``lerobot-train`` on ``data``."""
+    models = {}
+    for seed in preset.model_seeds:
+        mdir = model_dir(out, env_type, seed)
+        base_steps, batch = preset.num_base_steps(env_type), preset.train_batch_size
+        models[seed] = (
+            train_policy("diffusion", data, mdir / "base", base_steps, seed, preset.base_args, batch),
+            train_policy("bgr_value", data, mdir / "value", preset.value_steps, seed, preset.value_args, batch),
+        )
+    return models
+
+
+def benchmark(
+    preset: Preset,
+    out: Path,
+    *,
+    preset_name: str = "custom",
+    data_root: Path | None = None,
+    eval_seed: int = 100_000,
+    calibration_seed: int = 200_000,
+    workers: int = 1,
+) -> dict:
+    """Demos -> base and value head -> calibration -> the four methods on matched start states, for every task
+    of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
     import torch
 
-    from lerobot_bgr_envs.collect import run as collect
     from lerobot_policy_bgr.benchmark_report import write_report
     from lerobot_policy_bgr.evaluate import summarize
 
     torch.set_num_threads(1)
-    preset = select_tasks(PRESETS[args.preset], getattr(args, "tasks", None))
-    out: Path = args.output
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    metrics = (
-        "success",
-        "time_to_success",
-        "time_to_success_with_recovery",
-        "recoveries",
-        "detection_delay",
-        "unflagged_triggers",
-    )
     results: dict = {
-        "preset": args.preset,
-        **{m: {} for m in metrics},
+        "preset": preset_name,
+        **{m: {} for m in METRICS},
         "episodes": {},
         "config": {k: str(v) for k, v in vars(preset).items()},
     }
     traces = {}
     for env_type, variants in preset.tasks.items():
-        demos, horizon = preset.num_demos(env_type), preset.horizon_of(env_type)
-        data = (args.data_root or out / "data") / f"{env_type}_train_{demos}_{preset.obs_type}"
-        log_line(f"demos: {demos} expert episodes of {env_type}/train -> {data}")
-        collect(
-            argparse.Namespace(
-                env=env_type,
-                task="train",
-                episodes=demos,
-                root=data,
-                repo_id=f"local/{data.name}",
-                obs_type=preset.obs_type,
-                image_size=preset.image_size,
-                workers=2,
-                seed=0,
-                no_videos=preset.obs_type == "state",
-                push_to_hub=False,
-                keep_shards=False,
-            )
-        )
-        models = {}
-        for seed in preset.model_seeds:
-            mdir = model_dir(out, env_type, seed)
-            models[seed] = (
-                train_policy(
-                    "diffusion",
-                    data,
-                    mdir / "base",
-                    preset.num_base_steps(env_type),
-                    seed,
-                    preset.base_args,
-                    preset.train_batch_size,
-                ),
-                train_policy(
-                    "bgr_value",
-                    data,
-                    mdir / "value",
-                    preset.value_steps,
-                    seed,
-                    preset.value_args,
-                    preset.train_batch_size,
-                ),
-            )
+        horizon = preset.horizon_of(env_type)
+        data = collect_demos(preset, env_type, data_root or out / "data")
+        models = train_models(preset, env_type, data, out)
         ratio = {seed: {} for seed in preset.model_seeds}
         if preset.calibration_episodes:
-            cal = _calibrate(env_type, models, preset, args.calibration_seed, horizon, args.workers)
+            cal = _calibrate(env_type, models, preset, calibration_seed, horizon, workers)
             results.setdefault("calibration", {})[env_type] = cal
             ratio = {seed: {"progress_ratio": c["progress_ratio"]} for seed, c in cal.items()}
-        eval_seeds = list(range(args.eval_seed, args.eval_seed + preset.episodes))
+        eval_seeds = list(range(eval_seed, eval_seed + preset.episodes))
         jobs = [
             EvalJob(
                 env_type,
@@ -362,10 +382,10 @@ def run(args: argparse.Namespace) -> dict:
             for method in METHODS
             for seed in preset.model_seeds
         ]
-        done = run_jobs(jobs, args.workers)
+        done = run_jobs(jobs, workers)
         for variant in variants:
             key = f"{env_type}/{variant}"
-            for metric in metrics:
+            for metric in METRICS:
                 results[metric][key] = {}
             results["episodes"][key] = {}
             for method in METHODS:

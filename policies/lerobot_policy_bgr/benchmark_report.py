@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from pathlib import Path
@@ -15,7 +14,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lerobot_bgr.plots import plot_trace  # noqa: E402
 from lerobot_bgr.telemetry import StepRecord  # noqa: E402
+from lerobot_policy_bgr.attempts import (  # noqa: E402
+    affordance_outcomes,
+    attempt_outcomes,
+    caddy_frame_points,
+    mean_attempt_gap,
+)
 from lerobot_policy_bgr.benchmark_presets import METHODS  # noqa: E402
+from lerobot_policy_bgr.benchmark_stats import matched_pairs  # noqa: E402
 
 COLORS = {"base": "gray", "interval": "tab:orange", "bgr_no_skew": "tab:cyan", "bgr": "tab:blue"}
 
@@ -25,142 +31,6 @@ def _n_used(cal: dict) -> int:
     if "n_used" in cal:
         return cal["n_used"]
     return sum(0 < m < math.inf for m in cal.get("per_rollout_min_ratio", []))
-
-
-def _end_points(episode: dict) -> list:
-    """Where an episode's attempts ended: each trigger's end-effector position, then the success point if any."""
-    return list(episode["attempt_points"]) + ([episode["success_point"]] if episode.get("success_point") else [])
-
-
-def attempt_gaps(episode: dict) -> list[float]:
-    """Horizontal distances (m) between an episode's consecutive attempt end points: each trigger's end-effector
-    position, then the success point if any (the paper's Fig. exp2, right: farther apart = more diverse)."""
-    pts = _end_points(episode)
-    return [float(np.hypot(a[0] - b[0], a[1] - b[1])) for a, b in itertools.pairwise(pts)]
-
-
-def mean_attempt_gap(per_model: list[list[dict]]) -> tuple[float | None, int]:
-    """Mean of :func:`attempt_gaps` over all episodes of all model seeds, and how many gaps it averages."""
-    gaps = [g for model in per_model for ep in model for g in attempt_gaps(ep)]
-    return (float(np.mean(gaps)) if gaps else None), len(gaps)
-
-
-def caddy_frame_points(episode: dict) -> list[np.ndarray]:
-    """An episode's attempt end points (:func:`attempt_gaps`) as (x, y) in the caddy's frame (yaw only), from the
-    ``start_env_state`` CaddyGrasp records: caddy x, y, z, cos(yaw), sin(yaw)."""
-    st = episode.get("start_env_state")
-    if not st or len(st) < 5:
-        raise ValueError("the episode has no CaddyGrasp start_env_state [x, y, z, cos yaw, sin yaw]")
-    return [to_caddy_frame(st, p) for p in _end_points(episode)]
-
-
-def to_caddy_frame(caddy_state, point) -> np.ndarray:
-    """World (x, y) of ``point`` in the frame of a caddy whose env state is [x, y, z, cos yaw, sin yaw]."""
-    c, s_ = caddy_state[3], caddy_state[4]
-    return np.array([[c, s_], [-s_, c]]) @ (np.asarray(point[:2]) - np.asarray(caddy_state[:2]))
-
-
-def nearest_affordance(xy) -> str:
-    """The CaddyGrasp affordance horizontally nearest a point in the caddy's frame."""
-    from lerobot_bgr_envs.caddy import AFFORDANCES
-
-    anchors = np.array([a.point[:2] for a in AFFORDANCES])
-    return AFFORDANCES[int(np.linalg.norm(anchors - np.asarray(xy), axis=1).argmin())].name
-
-
-def affordance_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
-    """``{affordance: [successful attempts, attempts]}`` over CaddyGrasp episodes, each attempt assigned to the
-    affordance horizontally nearest its end point (a trigger's end-effector position, or the success point).
-
-    Says where retries went and how often going there worked: skew can only add successes if the affordances it
-    steers toward are ones the base can grasp. An episode's last attempt, cut by the horizon, has no end point.
-    """
-    from lerobot_bgr_envs.caddy import AFFORDANCE_NAMES
-
-    out = {name: [0, 0] for name in AFFORDANCE_NAMES}
-    for model in per_model:
-        for ep in model:
-            pts = caddy_frame_points(ep)
-            for i, p in enumerate(pts):
-                name = nearest_affordance(p)
-                out[name][1] += 1
-                out[name][0] += int(bool(ep.get("success_point")) and i == len(pts) - 1)
-    return out
-
-
-def sign_test(wins: int, losses: int) -> float:
-    """Two-sided exact binomial p-value of ``wins`` vs ``losses`` discordant pairs under p = 1/2."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2**n
-    return min(1.0, 2 * tail)
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate k / n."""
-    if n == 0:
-        return 0.0, 1.0
-    p, d = k / n, 1 + z * z / n
-    mid, half = (p + z * z / (2 * n)) / d, z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return mid - half, mid + half
-
-
-def matched_pairs(a: list[list[dict]], b: list[list[dict]]) -> dict:
-    """Matched-pair comparison of two methods' episodes (``[model seed][episode]``, as in results.json) over
-    the same models and start states: which pairs only one of them solved, and the sign test on those."""
-    sa = {(m, e["seed"]): e["success"] for m, eps in enumerate(a) for e in eps}
-    sb = {(m, e["seed"]): e["success"] for m, eps in enumerate(b) for e in eps}
-    if sa.keys() != sb.keys():
-        raise ValueError("the two methods were not run on the same models and start states")
-    only_a = sorted(list(k) for k in sa if sa[k] and not sb[k])  # [model index, start state]
-    only_b = sorted(list(k) for k in sa if sb[k] and not sa[k])
-    return {
-        "only_a": only_a,
-        "only_b": only_b,
-        "both": sum(sa[k] and sb[k] for k in sa),
-        "neither": sum(not sa[k] and not sb[k] for k in sa),
-        "sign_test_p": sign_test(len(only_a), len(only_b)),
-    }
-
-
-def attempt_outcomes(per_model: list[list[dict]]) -> dict[str, list[int]]:
-    """``{"first": [k, n], "retries": [k, n]}``: first attempts (before any recovery) that succeeded, of all
-    episodes, and retries (an attempt after a recovery) that succeeded, of all recoveries.
-
-    ``first`` well below the base's success points at triggers that stopped attempts which might have succeeded
-    (only roughly: once any env of a batch triggers, the others' random draws differ from the base's run);
-    ``retries`` says how well the retries then did.
-    """
-    eps = [e for model in per_model for e in model]
-    return {
-        "first": [sum(e["success"] and e["recoveries"] == 0 for e in eps), len(eps)],
-        "retries": [sum(e["success"] and e["recoveries"] > 0 for e in eps), sum(e["recoveries"] for e in eps)],
-    }
-
-
-def attempt_lengths(episode: dict) -> list[float]:
-    """Policy steps of each attempt that a trigger ended (the first from the start, the others from the end of the
-    preceding recovery); the recovery length is the episode's recovery steps spread evenly over its recoveries."""
-    t = episode["trigger_steps"]
-    if not t:
-        return []
-    recovery = (episode["steps"] - episode["policy_steps"]) / episode["recoveries"]
-    return [float(t[0])] + [float(b - a - recovery) for a, b in itertools.pairwise(t)]
-
-
-def cut_successes(method: list[list[dict]], base: list[list[dict]]) -> list[tuple[int, int]]:
-    """``(first trigger, base's success step)`` for every matched start state that the base solved and where the
-    method triggered before the base's success step: successes the method may have cut (its first attempt is the
-    base's own only until the batch's first trigger moves the random draws)."""
-    done = {(m, e["seed"]): e for m, eps in enumerate(base) for e in eps}
-    out = []
-    for m, eps in enumerate(method):
-        for e in eps:
-            b = done[(m, e["seed"])]
-            if b["success"] and e["trigger_steps"] and e["trigger_steps"][0] < b["steps"]:
-                out.append((e["trigger_steps"][0], b["steps"]))
-    return out
 
 
 def markdown_table(results: dict) -> str:
@@ -256,7 +126,7 @@ def write_report(results: dict, traces: dict[str, list[dict]], out: Path) -> Non
     plt.close(fig)
 
     for key, recs in traces.items():
-        records = [StepRecord(**r) for r in recs]
+        records = [StepRecord.from_dict(r) for r in recs]
         envs = sorted({r.env_index for r in records if r.triggered}) or [0]
         env = envs[0]
         fig, ax = plt.subplots(figsize=(7, 3.4))
@@ -295,7 +165,7 @@ def plot_grasp_points(episodes: dict, key: str, path: Path, max_episodes: int = 
     """
     from matplotlib.patches import Rectangle
 
-    from lerobot_bgr_envs.caddy import AFFORDANCES, DEFAULT_BLOCKED, TAB, TRAY
+    from lerobot_bgr_envs.caddy_geometry import AFFORDANCES, DEFAULT_BLOCKED, TAB, TRAY
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.6), sharex=True, sharey=True)
     cmap = plt.get_cmap("viridis")

@@ -17,6 +17,8 @@ from gymnasium.vector.utils import concatenate, create_empty_array
 from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
+from lerobot_bgr.telemetry import StepRecord
+
 
 @dataclass
 class EpisodeOutcome:
@@ -35,14 +37,27 @@ class EpisodeOutcome:
     # the first step at which the env flagged a failure of the policy's attempt (None: never), e.g. to replay
     # a monitor on a base-mode value trace and measure its delay from there
     first_failure_step: int | None = None
-    # where each attempt ended: the state's first 3 dims (the end-effector position) at each trigger, and at
-    # success; the start's environment_state (object pose) to put them in the object's frame
+    # where each attempt ended: the position BGR judged (its action space's position dims of the state) at each
+    # trigger, and at the last step before success; the start's environment_state (object pose) to put them in
+    # the object's frame
     attempt_points: list[list[float]] = field(default_factory=list)
     success_point: list[float] | None = None
     start_env_state: list[float] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def step_records(policy, seen: int, num_envs: int) -> list[StepRecord]:
+    """The :class:`StepRecord` s of the step just taken (one per env), from the policy's telemetry of this
+    rollout past its first ``seen`` records; ``[]`` for a policy that keeps none (a plain LeRobot policy)."""
+    telemetry = getattr(policy, "telemetry", None)
+    if telemetry is None:
+        return []
+    new = telemetry[seen:]
+    if len(new) != num_envs or sorted(r.env_index for r in new) != list(range(num_envs)):
+        raise ValueError(f"expected one step record per env ({num_envs}) after select_action, got {len(new)}")
+    return sorted(new, key=lambda r: r.env_index)
 
 
 def evaluate(
@@ -65,6 +80,9 @@ def evaluate(
     ``progress`` (called with the number of episodes just finished) replaces the progress bar, for callers that
     run several evaluations at once and show one bar for all. ``value_traces``, a list, receives each episode's
     value distributions ``[steps, B]`` up to its end (a bgr policy with ``record_values``).
+
+    What BGR did is read from the policy's :class:`StepRecord` stream only (``policy.telemetry``): triggers,
+    recovery steps, and the positions it judged (where each attempt ended, and the successful one).
     """
     max_total = max_total_steps or 3 * horizon
     out: list[EpisodeOutcome] = []
@@ -90,23 +108,26 @@ def evaluate(
         points: list[list[list[float]]] = [[] for _ in range(n)]
         success_points: list[list[float] | None] = [None] * n
         start_env = obs["environment_state"].tolist() if "environment_state" in obs else [None] * n
+        triggers: list[list[int]] = [[] for _ in range(n)]
+        seen = 0  # records of this rollout already read
         for _ in range(max_total):
-            ctrl = getattr(policy, "controller", None)
-            recovering = ctrl.recovering.numpy().copy() if ctrl is not None else np.zeros(n, bool)
-            n_trig = [len(t) for t in ctrl.trigger_steps] if ctrl is not None else [0] * n
             batch = preprocess_observation(obs)
             batch["task"] = [task] * n
             with torch.inference_mode():
                 action = postprocessor(policy.select_action(preprocessor(batch))).numpy()
-            ctrl = getattr(policy, "controller", None)
-            for i in range(n):
-                if ctrl is not None and not done[i] and len(ctrl.trigger_steps[i]) > n_trig[i]:
+            records = step_records(policy, seen, n)
+            seen += len(records)
+            was_recovery = np.array([r.recovering for r in records], bool) if records else np.zeros(n, bool)
+            for r in records:
+                i = r.env_index
+                if r.triggered and not done[i]:
+                    triggers[i].append(int(steps[i]))
                     if failure_since[i] is None:
                         unflagged_triggers[i] += 1
                     else:
                         delays[i].append(int(steps[i] - failure_since[i]))
                     failure_since[i] = None  # a new attempt starts
-                    points[i].append([float(x) for x in obs["agent_pos"][i][:3]])
+                    points[i].append(list(r.position))
             live = ~done
             ended, now, failure = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
             for i in np.flatnonzero(live):  # finished envs keep their last observation (the policy is batched)
@@ -114,7 +135,6 @@ def evaluate(
                 ended[i], now[i], failure[i] = term or trunc, info["is_success"], info.get("failure", False)
             obs = concatenate(space, obs_list, create_empty_array(space, n))
             steps[live] += 1
-            was_recovery = recovering | (ctrl.recovering.numpy() if ctrl is not None else False)
             # a failure of the policy's attempt, not of the recovery motion
             for i in np.flatnonzero(failure & live & ~was_recovery):
                 if failure_since[i] is None:
@@ -122,8 +142,9 @@ def evaluate(
                 if first_failure[i] is None:
                     first_failure[i] = int(steps[i])
             policy_steps[live & ~was_recovery] += 1
-            for i in np.flatnonzero(now):
-                success_points[i] = [float(x) for x in obs["agent_pos"][i][:3]]
+            for r in records:  # where the successful attempt was: the position judged at its last step
+                if now[r.env_index]:
+                    success_points[r.env_index] = list(r.position)
             success |= now
             done |= now | ended | (policy_steps >= horizon)
             if done.all():
@@ -133,21 +154,18 @@ def evaluate(
         if value_traces is not None:
             trace = policy.value_trace()  # [steps, n, B]; the policy kept acting for finished envs: cut at each end
             value_traces.extend(trace[: steps[i], i].clone() for i in range(n))
-        ctrl = getattr(policy, "controller", None)
         for i, seed in enumerate(chunk):
-            # the policy keeps acting for finished envs (ignored): count only what happened before the end
-            trigs = [t for t in ctrl.trigger_steps[i] if t < steps[i]] if ctrl is not None else []
             out.append(
                 EpisodeOutcome(
                     seed=int(seed),
                     success=bool(success[i]),
                     steps=int(steps[i]),
                     policy_steps=int(policy_steps[i]),
-                    recoveries=len(trigs),
-                    trigger_steps=trigs,
+                    recoveries=len(triggers[i]),
+                    trigger_steps=triggers[i],
                     detection_delays=delays[i],
                     unflagged_triggers=int(unflagged_triggers[i]),
-                    attempt_points=points[i][: len(trigs)],
+                    attempt_points=points[i],
                     success_point=success_points[i],
                     start_env_state=start_env[i],
                     first_failure_step=first_failure[i],
