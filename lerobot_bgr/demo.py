@@ -40,20 +40,46 @@ def summarize(results: dict[str, list[EpisodeResult]]) -> dict[str, dict[str, fl
 
 
 def run(args: argparse.Namespace) -> dict:
-    if args.episodes < 1:
+    """``lerobot-bgr`` subcommand: the parsed flags passed to :func:`run_demo`."""
+    return run_demo(
+        episodes=args.episodes,
+        seed=args.seed,
+        horizon=args.horizon,
+        k=args.k,
+        n_std=args.n_std,
+        num_samples=args.num_samples,
+        out=args.out,
+        plots=not args.no_plots,
+    )
+
+
+def run_demo(
+    *,
+    episodes: int = 100,
+    seed: int = 0,
+    horizon: int = 250,
+    k: int = 10,
+    n_std: float = 2.0,
+    num_samples: int = 10,
+    out: Path = Path("outputs/demo"),
+    plots: bool = True,
+) -> dict:
+    """The four methods on ``episodes`` matched seeds of the synthetic point world; prints the table and an
+    example episode, writes ``summary.json`` (and ``demo.png`` with ``plots``) to ``out``."""
+    if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
     world = PointWorld()
-    seeds = list(range(args.seed, args.seed + args.episodes))
+    seeds = list(range(seed, seed + episodes))
     results: dict[str, list[EpisodeResult]] = {}
     for mode in MODES:
         results[mode] = [
-            run_episode(world, mode, s, horizon=args.horizon, k=args.k, n_std=args.n_std, num_samples=args.num_samples)
+            run_episode(world, mode, s, horizon=horizon, k=k, n_std=n_std, num_samples=num_samples)
             for s in tqdm(seeds, desc=f"{mode:>11}", leave=False)
         ]
     summary = summarize(results)
     print(
         f"Synthetic point world: {world.num_goals} goals, {world.num_blocked} blocked per episode (hidden), "
-        f"expert needs {world.expert_length} steps; horizon {args.horizon}, k={args.k}, n_std={args.n_std}, "
+        f"expert needs {world.expert_length} steps; horizon {horizon}, k={k}, n_std={n_std}, "
         f"seeds {seeds[0]}..{seeds[-1]}"
     )
     print(f"{'method':>12} | success       | steps | recoveries")
@@ -74,11 +100,11 @@ def run(args: argparse.Namespace) -> dict:
                 f"  step {rec.step:3d}: delta upper bound {rec.delta_upper_bound:+.3f} < threshold "
                 f"{rec.threshold:.3f} -> recover, remember failure #{rec.num_avoid}"
             )
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    if not args.no_plots:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if plots:
         from lerobot_bgr.plots import plot_demo
 
-        path = plot_demo(world, results, summary, example, args.out / "demo.png")
-        print(f"\nwrote {path} and {args.out / 'summary.json'}")
+        path = plot_demo(world, results, summary, example, out / "demo.png")
+        print(f"\nwrote {path} and {out / 'summary.json'}")
     return summary

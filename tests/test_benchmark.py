@@ -208,7 +208,6 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch,
 
 @pytest.mark.parametrize("env_type,steps", [("bgr_caddy", 11), ("bgr_objectlift", 7)])
 def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
-    import argparse
     from dataclasses import replace
 
     import lerobot_bgr_envs.collect
@@ -222,7 +221,6 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
         base_steps_by_task={"bgr_caddy": 11},
         calibration_episodes=0,
     )
-    monkeypatch.setitem(PRESETS, "per_task_steps", preset)
     trained = []
 
     class Evaluating(Exception):
@@ -235,12 +233,9 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     def fake_run_jobs(jobs, workers):
         raise Evaluating
 
-    monkeypatch.setattr(lerobot_bgr_envs.collect, "run", lambda args: None)
+    monkeypatch.setattr(lerobot_bgr_envs.collect, "collect", lambda request: None)
     monkeypatch.setattr(benchmark, "train_policy", fake_train)
     monkeypatch.setattr(benchmark, "run_jobs", fake_run_jobs)
-    args = argparse.Namespace(
-        preset="per_task_steps", output=tmp_path, data_root=None, eval_seed=0, calibration_seed=0, workers=1
-    )
     with pytest.raises(Evaluating):
-        benchmark.run(args)
+        benchmark.benchmark(preset, tmp_path)
     assert trained == [("diffusion", steps), ("bgr_value", preset.value_steps)]

@@ -165,26 +165,13 @@ def test_finished_episodes_are_neither_stepped_nor_reset(ckpts):
 
 
 def test_calibrate_cli_writes_the_ratio_it_prints(ckpts, tmp_path, capsys):
-    import argparse
 
     from lerobot_policy_bgr import calibrate
 
-    args = argparse.Namespace(
-        base=str(ckpts[0]),
-        value=str(ckpts[1]),
-        env="bgr_point",
-        out=tmp_path / "cal.json",
-        episodes=3,
-        seed=5,
-        horizon=10,
-        k=None,
-        n_std=None,
-        quantile=0.0,
-        margin=0.9,
-        batch_size=2,
-    )
-    record = calibrate.run(args)
-    assert json.loads(args.out.read_text()) == json.loads(json.dumps(record))
+    out = tmp_path / "cal.json"
+    record = calibrate.calibrate(str(ckpts[0]), str(ckpts[1]), "bgr_point", out, episodes=3, seed=5, horizon=10,
+                                 batch_size=2)  # fmt: skip
+    assert json.loads(out.read_text()) == json.loads(json.dumps(record))
     assert record["seeds"] == [5, 6, 7] and record["k"] == 8  # the point task's bgr look-back
     # random-weight policies never reach a goal in 10 steps: nothing to calibrate on, the paper's ratio stays
     assert record["base_success"] == 0 and record["progress_ratio"] == 1.0 and "no successful" in record["reason"]

@@ -14,13 +14,13 @@ import io
 import json
 from pathlib import Path
 
-ENVS = ("bgr_point", "bgr_caddy", "bgr_objectlift")
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from lerobot_bgr_envs.tasks import TASKS
+
     parser.add_argument("--base", required=True, help="trained diffusion checkpoint (pretrained_model dir)")
     parser.add_argument("--value", required=True, help="trained bgr_value checkpoint (pretrained_model dir)")
-    parser.add_argument("--env", required=True, choices=ENVS, help="env type whose train variant is rolled out")
+    parser.add_argument("--env", required=True, choices=sorted(TASKS), help="env type; its train variant is rolled out")
     parser.add_argument("--out", type=Path, required=True, help="where the calibration (JSON) is written")
     parser.add_argument("--episodes", type=int, default=32, help="base rollouts (their successes are used)")
     parser.add_argument("--seed", type=int, default=200_000, help="first start-state seed (keep it off eval seeds)")
@@ -67,6 +67,34 @@ def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=
 
 
 def run(args: argparse.Namespace) -> dict:
+    """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate`."""
+    return calibrate(
+        args.base,
+        args.value,
+        args.env,
+        args.out,
+        **{k: getattr(args, k) for k in ("episodes", "seed", "horizon", "k", "n_std", "quantile", "margin")},
+        batch_size=args.batch_size,
+    )
+
+
+def calibrate(
+    base: str,
+    value: str,
+    env: str,
+    out: Path,
+    *,
+    episodes: int = 32,
+    seed: int = 200_000,
+    horizon: int | None = None,
+    k: int | None = None,
+    n_std: float | None = None,
+    quantile: float = 0.0,
+    margin: float = 0.9,
+    batch_size: int = 8,
+) -> dict:
+    """Roll the bare ``base`` out ``episodes`` times on ``env``'s train variant with the ``value`` head read
+    every step, pick ``progress_ratio`` from the successful rollouts, and write the record to ``out`` (JSON)."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig
 
@@ -74,38 +102,36 @@ def run(args: argparse.Namespace) -> dict:
     from lerobot_policy_bgr.evaluate import evaluate
     from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn, trained_obs
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
     torch.set_num_threads(1)
-    base_cfg = PreTrainedConfig.from_pretrained(args.base)
+    base_cfg = PreTrainedConfig.from_pretrained(base)
     obs = trained_obs(base_cfg)  # the observation the base was trained on
-    monitor = {name: v for name, v in (("k", args.k), ("n_std", args.n_std)) if v is not None}
+    monitor = {name: v for name, v in (("k", k), ("n_std", n_std)) if v is not None}
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
-        policy, pre, post = make_bgr_policy(
-            args.env, "train", args.base, args.value, "base", {"record_values": True} | monitor, **obs
-        )
+        policy, pre, post = make_bgr_policy(env, "train", base, value, "base", {"record_values": True} | monitor, **obs)
     _rate(policy.monitor_kwargs())  # before the rollouts, not after
-    seeds = list(range(args.seed, args.seed + args.episodes))
+    seeds = list(range(seed, seed + episodes))
     traces: list = []
     torch.manual_seed(0)
     outcomes = evaluate(
         policy,
         pre,
         post,
-        make_env_fn(args.env, "train", **obs),
+        make_env_fn(env, "train", **obs),
         seeds,
-        horizon=args.horizon or TASKS[args.env].horizon,
-        batch_size=args.batch_size,
-        desc=f"{args.env}/train base rollouts",
+        horizon=horizon or TASKS[env].horizon,
+        batch_size=batch_size,
+        desc=f"{env}/train base rollouts",
         value_traces=traces,
     )
-    record = calibration_record(outcomes, traces, policy.monitor_kwargs(), quantile=args.quantile, margin=args.margin)
-    record |= {"base": args.base, "value": args.value, "env": args.env}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(record, indent=1))
+    record = calibration_record(outcomes, traces, policy.monitor_kwargs(), quantile=quantile, margin=margin)
+    record |= {"base": base, "value": value, "env": env}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=1))
     why = record.get(
         "reason", f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(seeds)}"
     )
-    print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {args.out}")
+    print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {out}")
     print(f"evaluate with: lerobot-eval --policy.type=bgr ... --policy.progress_ratio={record['progress_ratio']:.3f}")
     return record

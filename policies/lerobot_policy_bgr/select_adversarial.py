@@ -43,6 +43,32 @@ def _load_base(path: str, device: str):
 
 
 def run(args: argparse.Namespace) -> dict:
+    """``lerobot-bgr`` subcommand: the parsed flags passed to :func:`select_adversarial_objects`."""
+    return select_adversarial_objects(
+        args.base,
+        args.out,
+        pool_size=args.pool,
+        n=args.n,
+        episodes=args.episodes,
+        horizon=args.horizon,
+        eval_seed=args.eval_seed,
+        device=args.device,
+    )
+
+
+def select_adversarial_objects(
+    base_path: str,
+    out: Path,
+    *,
+    pool_size: int = 50,
+    n: int = 10,
+    episodes: int = 4,
+    horizon: int = 400,
+    eval_seed: int = 200_000,
+    device: str = "cpu",
+) -> dict:
+    """SimObjectLift's adversarial objects: the ``n`` of ``pool`` candidates the trained ``base`` lifts least
+    often over ``episodes`` matched tries each; writes the selection (JSON) to ``out``."""
     import torch
 
     from lerobot_bgr_envs.objectlift import SimObjectLiftEnv
@@ -50,13 +76,13 @@ def run(args: argparse.Namespace) -> dict:
     from lerobot_policy_bgr.evaluate import evaluate
     from lerobot_policy_bgr.factory import trained_obs
 
-    if args.n > args.pool:
-        raise ValueError(f"--n {args.n} is more than the --pool {args.pool} objects it is picked from")
+    if n > pool_size:
+        raise ValueError(f"--n {n} is more than the --pool {pool_size} objects it is picked from")
     torch.set_num_threads(1)
-    base = _load_base(args.base, args.device)
+    base = _load_base(base_path, device)
     env_kwargs = trained_obs(base.policy.config)
-    pool = candidate_pool(args.pool)
-    seeds = list(range(args.eval_seed, args.eval_seed + args.episodes))
+    pool = candidate_pool(pool_size)
+    seeds = list(range(eval_seed, eval_seed + episodes))
     rates: dict[str, float] = {}
     for spec in tqdm(pool, desc="candidate objects"):
         torch.manual_seed(0)
@@ -66,24 +92,24 @@ def run(args: argparse.Namespace) -> dict:
             base.postprocessor,
             lambda spec=spec: SimObjectLiftEnv("adversarial", objects=(spec.id,), **env_kwargs),
             seeds,
-            horizon=args.horizon,
+            horizon=horizon,
             batch_size=len(seeds),
             progress=lambda n: None,  # one bar over objects is enough
         )
         rates[spec.id] = sum(o.success for o in outcomes) / len(outcomes)
-    picked = select_adversarial(pool, lambda spec: rates[spec.id], n=args.n)
+    picked = select_adversarial(pool, lambda spec: rates[spec.id], n=n)
     selection = {
-        "base": str(args.base),
-        "episodes_per_object": args.episodes,
-        "horizon": args.horizon,
+        "base": str(base_path),
+        "episodes_per_object": episodes,
+        "horizon": horizon,
         "seeds": seeds,
         "success": rates,
         "selected": [spec.id for spec, _ in picked],
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(selection, indent=1))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(selection, indent=1))
     for spec, rate in picked:
         print(f"{spec.id:>20}  success {rate:.2f}  mu {spec.friction:.2f}  priority {spec.priority}")
     ids = ",".join(selection["selected"])
-    print(f"wrote {args.out}; evaluate with --env.type=bgr_objectlift --env.task=adversarial --env.objects='[{ids}]'")
+    print(f"wrote {out}; evaluate with --env.type=bgr_objectlift --env.task=adversarial --env.objects='[{ids}]'")
     return selection

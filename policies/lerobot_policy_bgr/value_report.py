@@ -168,57 +168,86 @@ def plot_episodes(episodes: list[EpisodeValues], threshold: float, path: Path) -
 
 
 def run(args: argparse.Namespace) -> dict:
+    """``lerobot-bgr`` subcommand: the parsed flags passed to :func:`value_report`."""
+    return value_report(
+        args.value_path,
+        args.repo_id,
+        args.episodes,
+        args.out,
+        root=args.root,
+        k=args.k,
+        n_std=args.n_std,
+        plotted=args.plot_episodes,
+        batch_size=args.batch_size,
+        device=args.device,
+    )
+
+
+def value_report(
+    value_path: Path,
+    repo_id: str,
+    episodes: list[int],
+    out: Path,
+    *,
+    root: Path | None = None,
+    k: int = 20,
+    n_std: float = 2.0,
+    plotted: int = 4,
+    batch_size: int = 64,
+    device: str = "cpu",
+) -> dict:
+    """A trained ``value_path`` head against true progress on ``episodes`` of a dataset, with the deployment
+    monitor replayed over them (its false triggers); writes ``report.json`` and a plot to ``out``."""
     from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
-    policy, pre = load_value_head(args.value_path, args.device)
+    policy, pre = load_value_head(value_path, device)
     # the episodes and features are checked on the metadata first: a missing episode must not send
     # LeRobotDataset looking for it on the hub
-    meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
     known = set(int(i) for i in meta.episodes["episode_index"])
-    unknown = sorted(set(args.episodes) - known)
+    unknown = sorted(set(episodes) - known)
     if unknown:
         raise ValueError(
-            f"episodes {unknown} are not in dataset {args.repo_id} "
-            f"(it has episodes 0..{max(known)}, {len(known)} in all)"
+            f"episodes {unknown} are not in dataset {repo_id} (it has episodes 0..{max(known)}, {len(known)} in all)"
         )
     available = dataset_to_policy_features(meta.features)
     for key in policy.config.value_image_keys + policy.config.value_state_keys:
         want = tuple(policy.config.input_features[key].shape)
         if key not in available:
-            raise ValueError(f"the value head reads {key}, which dataset {args.repo_id} does not have")
+            raise ValueError(f"the value head reads {key}, which dataset {repo_id} does not have")
         if tuple(available[key].shape) != want:
             raise ValueError(
-                f"the value head was trained on {key} of shape {want}; dataset {args.repo_id} has "
+                f"the value head was trained on {key} of shape {want}; dataset {repo_id} has "
                 f"{tuple(available[key].shape)} (a value head of another env?)"
             )
-    ds = LeRobotDataset(args.repo_id, root=args.root, episodes=args.episodes)
-    episodes = predict_episodes(policy, pre, ds, args.batch_size)
+    ds = LeRobotDataset(repo_id, root=root, episodes=episodes)
+    episodes = predict_episodes(policy, pre, ds, batch_size)
     rate = policy.config.expected_progress_per_step
     if rate is None:
-        raise ValueError(f"{args.value_path} records no demo length statistics (episode_length_mean); retrain it")
-    replay_monitor(episodes, rate, args.k, args.n_std)
+        raise ValueError(f"{value_path} records no demo length statistics (episode_length_mean); retrain it")
+    replay_monitor(episodes, rate, k, n_std)
     report = {
-        "value_path": str(args.value_path),
+        "value_path": str(value_path),
         "episodes": sorted(episodes),
         **calibration(episodes),
-        "monitor": {"k": args.k, "n_std": args.n_std, "expected_progress_per_step": rate},
+        "monitor": {"k": k, "n_std": n_std, "expected_progress_per_step": rate},
         "false_trigger_rate": sum(bool(e.trigger_steps) for e in episodes.values()) / len(episodes),
         "false_triggers_per_episode": sum(len(e.trigger_steps) for e in episodes.values()) / len(episodes),
         "trigger_steps": {str(e): ev.trigger_steps for e, ev in sorted(episodes.items())},
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "report.json").write_text(json.dumps(report, indent=2))
-    shown = [episodes[e] for e in sorted(episodes)[: max(1, args.plot_episodes)]]
-    plot = plot_episodes(shown, args.k * rate, args.out / "value_report.png")
-    print(f"value head {args.value_path} on {len(episodes)} episode(s) of {args.repo_id}:")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    shown = [episodes[e] for e in sorted(episodes)[: max(1, plotted)]]
+    plot = plot_episodes(shown, k * rate, out / "value_report.png")
+    print(f"value head {value_path} on {len(episodes)} episode(s) of {repo_id}:")
     for key in ("mae_progress", "nll_true_bin", "rank_correlation", "mean_std_bins"):
         print(f"  {key:>22}: {report[key]:.4f}")
-    print(f"  {'false_trigger_rate':>22}: {report['false_trigger_rate']:.3f} (k={args.k}, n_std={args.n_std})")
-    print(f"wrote {args.out / 'report.json'} and {plot}")
+    print(f"  {'false_trigger_rate':>22}: {report['false_trigger_rate']:.3f} (k={k}, n_std={n_std})")
+    print(f"wrote {out / 'report.json'} and {plot}")
     if math.isnan(report["rank_correlation"]):
         print("  (rank correlation is undefined for constant predictions)")
     return report
 
 
-__all__ = ["EpisodeValues", "add_arguments", "load_value_head", "predict_episodes", "run"]
+__all__ = ["EpisodeValues", "add_arguments", "load_value_head", "predict_episodes", "run", "value_report"]
