@@ -52,6 +52,7 @@ def test_collect_round_trip_with_video(tmp_path):
     )
     assert res.returncode == 0, res.stderr[-3000:]
     assert "libtorchcodec" not in res.stderr  # no decoder-probe traceback per recorded demo
+    assert "Map:" not in res.stderr  # no HF datasets bar per saved episode: the collection's own bar only
     ds = LeRobotDataset("local/point", root=root)
     assert ds.meta.total_episodes == 3 and ds.meta.info.codebase_version == "v3.0"
     assert set(ds.meta.video_keys) == {"observation.images.top"}

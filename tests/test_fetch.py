@@ -68,3 +68,19 @@ def test_hidden_wall_stops_the_straight_carry_not_the_arc():
     b, _ = FetchPickPlaceEnv("test").reset(seed=5)
     for k in a:  # nothing of the wall is observed
         np.testing.assert_array_equal(a[k], b[k])
+
+
+
+def test_the_peers_adroit_notice_is_dropped():
+    """gymnasium-robotics prints a notice about its Adroit envs' rewards on import (irrelevant to Fetch; once per
+    collect worker); getting the peer's env class through our wrapper drops that line."""
+    import subprocess
+    import sys
+
+    def stderr_of(code: str) -> str:
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        return res.stderr
+
+    assert "AdroitHand" in stderr_of("import gymnasium_robotics")  # the peer prints it: the filter does the work
+    assert "AdroitHand" not in stderr_of("from lerobot_bgr_envs.fetch import peer_env_class; peer_env_class()")

@@ -95,6 +95,8 @@ def run_job(job: Job) -> tuple[int, bool, int]:
     """One expert episode; writes its shard if kept. Returns (seed, kept, length)."""
     from lerobot_bgr_envs.recording import record_demos
 
+    quiet_datasets()
+
     make_env, make_expert = (load_object(s) for s in EXPERTS[job.env][:2])
     max_steps, max_length = EXPERTS[job.env][2:]
     out = shard_dir(Path(job.shards), job.seed)
@@ -121,6 +123,14 @@ def run_job(job: Job) -> tuple[int, bool, int]:
     if not kept:
         shutil.rmtree(out, ignore_errors=True)
     return job.seed, kept, length
+
+
+def quiet_datasets() -> None:
+    """HF ``datasets`` draws a ``Map:`` bar for every episode LeRobot saves (twice per demo, interleaved across
+    workers with the collection's own bar); the collection bar says the same, so those are switched off."""
+    import datasets
+
+    datasets.disable_progress_bars()
 
 
 def _read_log(path: Path) -> dict[int, dict]:
@@ -237,6 +247,7 @@ def collect(req: CollectRequest) -> dict:
     """
     if req.episodes < 1 or req.workers < 1:
         raise SystemExit("--episodes and --workers must be >= 1")
+    quiet_datasets()
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.aggregate import aggregate_datasets
 

@@ -21,6 +21,10 @@ a carry over a high arc clears it. :class:`FetchExpert` carries either way, draw
 
 from __future__ import annotations
 
+import contextlib
+import io
+import sys
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -38,8 +42,26 @@ ARC_RISE = 0.20  # the arc's
 _WALL_BIT = 2  # the peer's scene uses collision bit 1 only (checked)
 
 
-def _walled_fetch_class():
+def peer_env_class():
+    """The peer's ``MujocoFetchPickAndPlaceEnv``.
+
+    gymnasium-robotics 1.2.1-1.4.2 prints a notice on import (through ``farama_notifications``) that its
+    *Adroit* envs' rewards changed; it concerns no Fetch env, and every collect worker would print it again.
+    The first import here drops that line from stderr and passes anything else through."""
+    if "gymnasium_robotics" not in sys.modules:
+        buf = io.StringIO()
+        with contextlib.redirect_stderr(buf):
+            import gymnasium_robotics  # noqa: F401
+        rest = [line for line in buf.getvalue().splitlines() if "AdroitHand" not in line]
+        if rest:
+            print("\n".join(rest), file=sys.stderr)
     from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
+
+    return MujocoFetchPickAndPlaceEnv
+
+
+def _walled_fetch_class():
+    MujocoFetchPickAndPlaceEnv = peer_env_class()  # noqa: N806 (a class)
 
     class WalledFetchPickAndPlace(MujocoFetchPickAndPlaceEnv):
         """The peer's env with the hidden wall in its scene (``lerobot_bgr_envs.hidden_wall``)."""
@@ -70,9 +92,7 @@ BGR_GEOMETRY = {"action_space": {"type": "delta_ee"}, "k": 8}
 def _peer(task: str):
     if task == "test":
         return _walled_fetch_class()()
-    from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
-
-    return MujocoFetchPickAndPlaceEnv()
+    return peer_env_class()()
 
 
 class FetchPickPlaceEnv(gym.Env):
