@@ -42,6 +42,8 @@ _EXPORTS = {
     "candidate_clearance": "skew",
     "skew_select": "skew",
     "skew_select_batched": "skew",
+    "SKEW_POINTS": "skew",
+    "strategy_points": "skew",
     "BGRStepLoop": "step_loop",
     "StepOutput": "step_loop",
     "StepRecord": "telemetry",
@@ -74,6 +76,7 @@ __all__ = [
     "ClosedLoopRecovery",
     "IntervalRecovery",
     "ProgressMonitor",
+    "SKEW_POINTS",
     "RetractRecovery",
     "StepOutput",
     "StepRecord",
@@ -89,5 +92,6 @@ __all__ = [
     "skew_select",
     "skew_select_batched",
     "soft_bin_targets",
+    "strategy_points",
     "validate_distribution",
 ]

@@ -11,6 +11,33 @@ def _check_finite(x: Tensor, name: str) -> None:
         raise ValueError(f"{name} contains NaN or inf")
 
 
+# Which points of a candidate Eq. (skew) compares with the failure points (see :func:`strategy_points`).
+SKEW_POINTS = ("chunk", "end", "heading")
+
+
+def strategy_points(points: Tensor, mode: str = "chunk", heading_gain: float = 1.0) -> Tensor:
+    """The points of each candidate (``[..., H, D]`` -> ``[..., H', D]``) that Eq. (skew) judges.
+
+    ``chunk`` (the paper): all ``H`` points the chunk covers. Beyond the paper, two ways of judging a candidate
+    by where it is going rather than where it passes: ``end`` keeps only its last point (from home, every
+    candidate starts alike, so the shared first points hide how the candidates differ); ``heading`` moves that
+    last point on along the chunk's first-to-last displacement by ``heading_gain`` times its length, i.e. where
+    the candidate leads if the motion goes on (``heading_gain=0`` is ``end``).
+    """
+    if mode == "chunk":
+        return points
+    if points.ndim < 2 or points.shape[-2] == 0:
+        raise ValueError(f"points must be [..., H, D] with H >= 1, got shape {tuple(points.shape)}")
+    end = points[..., -1:, :]
+    if mode == "end":
+        return end
+    if mode == "heading":
+        if not heading_gain >= 0:
+            raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
+        return end + heading_gain * (end - points[..., :1, :])
+    raise ValueError(f"unknown skew points {mode!r}; expected one of {SKEW_POINTS}")
+
+
 def candidate_clearance(candidates: Tensor, avoid: Tensor, avoid_mask: Tensor | None = None) -> Tensor:
     """``min_{t, j} ||avoid_j - candidates[..., i, t, :]||^2`` for every candidate ``i``.
 

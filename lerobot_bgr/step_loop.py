@@ -4,7 +4,8 @@ Per step and env: judge the step (value head -> progress monitor); on a trigger 
 remember the failure point and start the recovery; while recovering, execute recovery actions; otherwise
 execute the queued chunk, and when it runs out sample a new one — one chunk for an env with no remembered
 failure, ``num_samples`` for the others, all in one call — and keep the one farthest from the env's
-failures (Eq. skew, in the action space's position units divided by ``skew_scale``).
+failures (Eq. skew, in the action space's position units divided by ``skew_scale``; ``skew_points`` says
+which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going).
 
 The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
 that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
@@ -23,6 +24,7 @@ from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController
 from lerobot_bgr.closed_loop import ClosedLoopRecovery
 from lerobot_bgr.recovery import RetractRecovery
+from lerobot_bgr.skew import SKEW_POINTS, strategy_points
 from lerobot_bgr.telemetry import StepRecord
 
 SampleFn = Callable[[Tensor, Tensor], Tensor]  # (env_ids [n], counts [n]) -> raw chunks [sum(counts), H, A]
@@ -55,11 +57,17 @@ class BGRStepLoop:
         chunk_size: int,
         num_samples: int,
         skew_scale: Sequence[float] | Tensor | None = None,
+        skew_points: str = "chunk",
+        heading_gain: float = 1.0,
     ) -> None:
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         if num_samples < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+        if skew_points not in SKEW_POINTS:
+            raise ValueError(f"unknown skew points {skew_points!r}; expected one of {SKEW_POINTS}")
+        if not heading_gain >= 0:
+            raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
         rec = controller.recovery
         if rec is not None and not isinstance(rec, (ClosedLoopRecovery, RetractRecovery)):
             raise TypeError(f"unsupported recovery {type(rec).__name__}")
@@ -74,6 +82,7 @@ class BGRStepLoop:
         n = controller.num_envs
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
+        self.skew_points, self.heading_gain = skew_points, heading_gain
         self.queue = torch.zeros(n, chunk_size, space.action_dim)
         self.cursor = torch.full((n,), chunk_size, dtype=torch.long)  # == chunk_size: empty
         self.last_action: Tensor | None = None
@@ -157,7 +166,8 @@ class BGRStepLoop:
             if skewed.any():
                 rows = (start[skewed].unsqueeze(1) + torch.arange(self.num_samples)).flatten()
                 cands = points[rows].reshape(int(skewed.sum()), self.num_samples, self.chunk_size, -1)
-                idx, clear = ctrl.choose(ids[skewed], cands / self.skew_scale)
+                judged = strategy_points(cands, self.skew_points, self.heading_gain)
+                idx, clear = ctrl.choose(ids[skewed], judged / self.skew_scale)
                 pick[skewed] = start[skewed] + idx
                 chosen[ids[skewed]] = idx
                 clearance[ids[skewed]] = clear

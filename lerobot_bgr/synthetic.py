@@ -115,8 +115,12 @@ def run_episode(
     n_std: float = 2.0,
     num_samples: int = 10,
     interval_steps: int | None = None,
+    skew_points: str = "chunk",
+    heading_gain: float = 1.0,
 ) -> EpisodeResult:
-    """One matched-seed episode: the blocked set and the policy's noise depend only on ``seed``."""
+    """One matched-seed episode: the blocked set and the policy's noise depend only on ``seed``
+    (``skew_points`` / ``heading_gain``: which points of a candidate skew judges, see
+    :func:`lerobot_bgr.skew.strategy_points`)."""
     env_gen = torch.Generator().manual_seed(seed)
     blocked = world.sample_blocked(env_gen)
     pol_gen = torch.Generator().manual_seed(10_000 + seed)
@@ -132,7 +136,10 @@ def run_episode(
         monitor_kwargs={"expected_progress_per_step": world.step_size, "k": k, "n_std": n_std},
         interval_steps=interval_steps or world.expert_length + 20,
     )
-    loop = BGRStepLoop(ctrl, space, chunk_size=world.chunk, num_samples=num_samples)
+    loop = BGRStepLoop(
+        ctrl, space, chunk_size=world.chunk, num_samples=num_samples, skew_points=skew_points,
+        heading_gain=heading_gain,
+    )  # fmt: skip
     pos = torch.zeros(2)
     path, records = [pos.clone()], []
 

@@ -65,12 +65,12 @@ def test_bad_combinations_name_the_problem():
         ee("velocity")
 
 
-def _loop(space, scale=None, num_samples=4):
+def _loop(space, scale=None, num_samples=4, **kw):
     rec = ClosedLoopRecovery(1, space, home_position=torch.zeros(space.position_dim), lift_height=0.0, open_steps=0)
     ctrl = BGRController.from_mode(
         "bgr", 1, avoid_dim=space.position_dim, recovery=rec, monitor_kwargs={"expected_progress_per_step": 0.01}
     )
-    return BGRStepLoop(ctrl, space, chunk_size=3, num_samples=num_samples, skew_scale=scale)
+    return BGRStepLoop(ctrl, space, chunk_size=3, num_samples=num_samples, skew_scale=scale, **kw)
 
 
 def test_skew_ranks_delta_candidates_by_where_they_take_the_robot():
@@ -108,3 +108,17 @@ def test_joint_skew_divides_each_joint_by_its_scale():
         loop.controller.memory.add(torch.tensor([0]), point)
         picks[scale] = int(loop.step(torch.zeros(1, 2), torch.full((1, 50), 0.02), lambda i, c: cands).chosen[0])
     assert picks == {None: 0, (2.0, 0.1): 1}
+
+
+@pytest.mark.parametrize("points,want", [("chunk", 1), ("end", 0), ("heading", 0)])
+def test_the_step_loop_judges_the_points_its_skew_config_names(points, want):
+    """Candidate 0 passes by the failure and ends far from it; candidate 1 keeps off it but ends nearest it."""
+    space = ActionSpace("absolute_ee", action_dim=2, state_dim=2, position=(0, 1), state_position=(0, 1))
+    cands = torch.tensor([[[0.9, 0.0], [0.0, 0.0], [-1.0, 0.0]], [[0.0, 0.6], [0.4, 0.4], [0.8, 0.2]]])
+    loop = _loop(space, num_samples=2, skew_points=points)
+    loop.controller.memory.add(torch.tensor([0]), torch.tensor([[1.0, 0.0]]))
+    out = loop.step(torch.zeros(1, 2), torch.full((1, 50), 0.02), lambda i, c: cands)
+    assert int(out.chosen[0]) == want
+    torch.testing.assert_close(out.points, cands)  # what the loop reports is the whole chunk either way
+    with pytest.raises(ValueError, match="unknown skew points"):
+        _loop(space, skew_points="path")

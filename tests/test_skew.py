@@ -90,3 +90,40 @@ def test_memory_grows_and_resets():
     assert mem.counts.tolist() == [4, 0]
     mem.reset([0])
     assert mem.counts.tolist() == [0, 0]
+
+
+@settings(max_examples=60, deadline=None)
+@given(problems(), st.sampled_from(["chunk", "end", "heading"]), st.floats(0.0, 3.0))
+def test_strategy_points_choice_matches_a_naive_loop_over_the_judged_points(prob, mode, gain):
+    """Beyond the paper: a candidate judged by its end point, or by where its first-to-last motion leads."""
+    from lerobot_bgr import strategy_points
+
+    cands, avoid = prob
+    judged = []
+    for c in cands:  # per candidate, by hand
+        if mode == "chunk":
+            judged.append(c)
+        elif mode == "end":
+            judged.append(c[-1:])
+        else:
+            judged.append((c[-1] + gain * (c[-1] - c[0]))[None])
+    want = naive_select(torch.stack(judged), avoid)
+    assert skew_select(strategy_points(cands, mode, gain), avoid) == want
+
+
+def test_end_and_heading_judge_where_a_chunk_goes_not_where_it_passes():
+    from lerobot_bgr import strategy_points
+
+    fail = torch.tensor([[1.0, 0.0]])
+    # A passes close to the failure point and ends far from it; B stays a little off it and ends nearest it
+    a = torch.tensor([[0.9, 0.0], [0.0, 0.0], [-1.0, 0.0]])
+    b = torch.tensor([[0.0, 0.6], [0.4, 0.4], [0.8, 0.2]])
+    cands = torch.stack([a, b])
+    assert skew_select(cands, fail) == 1  # the paper's Eq. (skew): A came nearest at some point
+    assert skew_select(strategy_points(cands, "end"), fail) == 0
+    assert skew_select(strategy_points(cands, "heading", 1.0), fail) == 0
+    torch.testing.assert_close(strategy_points(cands, "heading", 0.0), strategy_points(cands, "end"))
+    with pytest.raises(ValueError, match="unknown skew points"):
+        strategy_points(cands, "path")
+    with pytest.raises(ValueError, match="heading_gain"):
+        strategy_points(cands, "heading", -1.0)

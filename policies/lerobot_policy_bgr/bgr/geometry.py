@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_bgr.action_space import ACTION_SPACES, ActionSpace
+from lerobot_bgr.skew import SKEW_POINTS
 
 RECOVERY_MODES = ("closed_loop", "open_loop")
 # Closed-loop bounds per unit: metres for end-effector kinds, radians for joints.
@@ -216,10 +217,20 @@ class SkewConfig:
     # per position dim, distances are divided by this; None: 1 for end-effector kinds, and for joints the
     # range (max - min) of each joint over the base policy's training data (joints differ in reach)
     scale: tuple[float, ...] | None = None
+    # which points of a candidate are compared with the failure points: "chunk" = all the executed points (the
+    # paper's Eq. skew); beyond the paper, "end" = its last point only, "heading" = that point moved on along
+    # the chunk's displacement by heading_gain times its length (where the candidate is going; docs/decisions.md)
+    points: str = "chunk"
+    # "heading" only: how far past the chunk's end, in chunk lengths (0 is "end")
+    heading_gain: float = 1.0
 
     def validate(self) -> None:
         if self.scale is not None and not all(s > 0 for s in self.scale):
             raise ValueError(f"--policy.skew.scale must hold numbers > 0, got {list(self.scale)}")
+        if self.points not in SKEW_POINTS:
+            raise ValueError(f"--policy.skew.points must be one of {', '.join(SKEW_POINTS)}, got {self.points!r}")
+        if not self.heading_gain >= 0:
+            raise ValueError(f"--policy.skew.heading_gain must be >= 0, got {self.heading_gain}")
 
 
 # Flat fields of config version 1 and where they live now.

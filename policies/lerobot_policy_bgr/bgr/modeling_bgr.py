@@ -235,6 +235,8 @@ class BGRPolicy(PreTrainedPolicy):
             chunk_size=self.base.config.n_action_steps,
             num_samples=self.config.num_samples,
             skew_scale=self.skew_scale(space),
+            skew_points=self.config.skew.points,
+            heading_gain=self.config.skew.heading_gain,
         )
 
     def _require_action_space(self) -> ActionSpace:
