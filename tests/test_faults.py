@@ -130,8 +130,9 @@ def test_bad_json_and_unknown_steps_are_named(copy):
 
 
 def test_lerobot_bgr_check_names_what_lerobots_own_parser_does_not(copy, tmp_path):
-    """``lerobot-eval --policy.path`` parses config.json before any plugin code runs (its error names no file);
-    ``lerobot-bgr check`` names it, and passes the intact checkpoint and its sub-checkpoints."""
+    """``lerobot-eval --policy.path`` parses config.json before it builds any plugin policy (LeRobot's error names
+    no file): ``lerobot-bgr check`` names it, and so does the plugin at import; check passes the intact checkpoint
+    and its sub-checkpoints."""
     check = [sys.executable, "-m", "lerobot_bgr.cli", "check"]
     ok = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
     assert ok.returncode == 0 and "a bgr checkpoint" in ok.stdout, ok.stderr[-2000:]
@@ -141,6 +142,11 @@ def test_lerobot_bgr_check_names_what_lerobots_own_parser_does_not(copy, tmp_pat
     bad = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
     assert bad.returncode != 0 and f"{copy / 'config.json'} is not valid JSON" in bad.stderr
     assert "Traceback" not in bad.stderr
+    # through lerobot-eval the plugin (imported before LeRobot's parse) names the file before LeRobot fails on it
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_eval", f"--policy.path={copy}", "--env.type=bgr_point",
+           "--eval.n_episodes=1", f"--output_dir={tmp_path / 'e'}"]  # fmt: skip
+    bad = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=CLI_ENV)
+    assert bad.returncode != 0 and f"{copy / 'config.json'} is not valid JSON" in bad.stderr, bad.stderr[-2000:]
     shutil.copy(copy / "base" / "config.json", copy / "config.json")
     shutil.rmtree(copy / "value")
     edit_json(copy / "config.json", lambda d: d.update(type="bgr"))

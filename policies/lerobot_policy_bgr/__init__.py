@@ -30,6 +30,29 @@ def _not_a_scratch_bgr(record: logging.LogRecord) -> bool:
 
 logging.getLogger("lerobot.configs.eval").addFilter(_not_a_scratch_bgr)
 
+
+def _name_an_unparsable_policy_config(argv: list[str]) -> str | None:
+    """LeRobot parses ``--policy.path``'s config.json before it builds any plugin policy, and invalid JSON ends
+    in a bare ``JSONDecodeError`` that names no file. The plugin is imported just before that parse, so it names
+    the file first (any policy type: it cannot tell a bgr checkpoint from JSON it cannot read)."""
+    import json
+    from pathlib import Path
+
+    path = next((a.split("=", 1)[1] for a in argv if a.startswith("--policy.path=")), None)
+    config = Path(path) / "config.json" if path else None
+    if config is None or not config.is_file():
+        return None
+    try:
+        json.loads(config.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        message = f"{config} is not valid JSON ({err}): LeRobot cannot read --policy.path={path}"
+        logging.getLogger(__name__).error(message)
+        return message
+    return None
+
+
+_name_an_unparsable_policy_config(sys.argv[1:])
+
 __all__ = [
     "BGRCaddyEnv",
     "BGRConfig",
