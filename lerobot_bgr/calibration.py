@@ -52,6 +52,8 @@ class Calibration:
     per_rollout_min_ratio: list[float]  # one per successful rollout, in the order given
     quantile: float
     margin: float
+    # conformal rule only: the stated bound on the chance that a new successful rollout is cut
+    target_false_trigger_rate: float | None = None
 
     @property
     def n_used(self) -> int:
@@ -66,6 +68,7 @@ class Calibration:
             "per_rollout_min_ratio": self.per_rollout_min_ratio,
             "quantile": self.quantile,
             "margin": self.margin,
+            "target_false_trigger_rate": self.target_false_trigger_rate,
         }
 
 
@@ -104,3 +107,50 @@ def calibrate_progress_ratio(
     # "lower" picks an observed minimum, so the spared fraction is exact on the rollouts given
     ratio = min(1.0, margin * float(torch.quantile(usable, quantile, interpolation="lower")))
     return Calibration(ratio, minima, quantile, margin)
+
+
+def conformal_progress_ratio(
+    successful_traces: Sequence[Tensor],
+    *,
+    k: int,
+    n_std: float,
+    expected_progress_per_step: float,
+    target_false_trigger_rate: float,
+    margin: float = 1.0,
+) -> Calibration:
+    """``progress_ratio`` with a stated bound on cutting a successful attempt (split-conformal, beyond the paper).
+
+    Each successful rollout's score is :func:`min_progress_ratio`: the monitor cuts it iff ``progress_ratio``
+    exceeds its score. With ``n`` scores and ``alpha = target_false_trigger_rate``, the ratio is the
+    ``j``-th smallest score, ``j = floor(alpha (n + 1))`` (times ``margin <= 1``, capped at the paper's 1).
+
+    Guarantee: if a new successful rollout's score is exchangeable with the ``n`` given (the same base policy,
+    value head, monitor settings and start-state distribution, rollouts drawn independently), the chance that
+    the monitor cuts it is at most ``j / (n + 1) <= alpha``. It is a marginal bound over start states, for an
+    attempt judged from its start (a retry after a recovery starts elsewhere and is not covered), and it says
+    nothing about how fast failures are caught. Rollouts that lost progress with confidence (score <= 0) count:
+    the monitor would cut them at any ratio, and leaving them out would break the bound. Needs
+    ``n >= 1 / alpha - 1`` scores; fewer cannot bound the rate.
+    """
+    if not 0 < target_false_trigger_rate < 1:
+        raise ValueError(f"target_false_trigger_rate must lie in (0, 1), got {target_false_trigger_rate}")
+    if not 0 < margin <= 1:
+        raise ValueError(f"margin must lie in (0, 1], got {margin}")
+    if not successful_traces:
+        raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
+    minima = [min_progress_ratio(p, k, n_std, expected_progress_per_step) for p in successful_traces]
+    n = len(minima)
+    j = math.floor(target_false_trigger_rate * (n + 1))
+    if j < 1:
+        raise ValueError(
+            f"{n} successful rollouts cannot bound the false-trigger rate at {target_false_trigger_rate}: "
+            f"it needs at least {math.ceil(1 / target_false_trigger_rate - 1)}"
+        )
+    score = sorted(minima)[j - 1]
+    if score <= 0:
+        raise ValueError(
+            f"{j} of {n} successful rollouts lost progress with confidence (score <= 0): no ratio keeps the "
+            f"false-trigger rate under {target_false_trigger_rate}; check the value head (lerobot-bgr value-report)"
+        )
+    ratio = min(1.0, margin * score)
+    return Calibration(ratio, minima, j / (n + 1), margin, target_false_trigger_rate)

@@ -133,3 +133,54 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
     assert rec["progress_ratio"] == pytest.approx(0.9 * min_progress_ratio(slow, 20, 2.0, RATE))
     none = calibration_record(outcomes[1:], [stuck], monitor)
     assert none["progress_ratio"] == 1.0 and none["n_rollouts"] == 0 and "no successful" in none["reason"]
+    conformal = calibration_record(outcomes, [slow, stuck], monitor, target_rate=0.5, margin=1.0)  # j = 1 of 1
+    assert conformal["progress_ratio"] == pytest.approx(min_progress_ratio(slow, 20, 2.0, RATE))
+    assert conformal["target_false_trigger_rate"] == 0.5 and conformal["quantile"] == 0.5
+    few = calibration_record(outcomes, [slow, stuck], monitor, target_rate=0.1)
+    assert few["progress_ratio"] == 1.0 and "it needs at least 9" in few["reason"]
+
+
+def random_rollout(rng):
+    """A successful rollout drawn from one distribution: its own pace, per-step jitter, sometimes a pause."""
+    pace = rng.uniform(0.35, 1.4)
+    speeds = [max(0.05, pace + rng.gauss(0, 0.3)) for _ in range(rng.randint(40, 90))]
+    return rollout(speeds, stall=rng.choice([0, 0, 0, 4, 8, 12]))
+
+
+def test_conformal_ratio_bounds_the_cut_rate_of_new_successful_rollouts():
+    """Split-conformal: over repeated calibration sets, the share of fresh successful rollouts of the same
+    distribution that the monitor cuts stays at j / (n + 1) <= alpha (and is not vacuously zero)."""
+    import random
+
+    from lerobot_bgr.calibration import conformal_progress_ratio
+
+    rng, alpha, n, fresh = random.Random(0), 0.1, 29, 40
+    rates = []
+    for _ in range(12):
+        cal = conformal_progress_ratio([random_rollout(rng) for _ in range(n)], k=20, n_std=2.0,
+                                       expected_progress_per_step=RATE, target_false_trigger_rate=alpha)  # fmt: skip
+        assert cal.quantile == pytest.approx(3 / 30)  # j = floor(0.1 * 30) = 3
+        held_out = [random_rollout(rng) for _ in range(fresh)]
+        cut = [min_progress_ratio(p, 20, 2.0, RATE) < cal.progress_ratio for p in held_out]
+        rates.append(sum(cut) / fresh)
+        # the score is the monitor's tipping point: check the monitor itself on a few
+        for p, c in list(zip(held_out, cut, strict=True))[:3]:
+            assert (first_trigger(p, cal.progress_ratio) is not None) == c
+    mean = sum(rates) / len(rates)
+    assert 0.02 < mean <= alpha + 0.05, rates
+
+
+def test_conformal_ratio_refuses_what_it_cannot_bound():
+    from lerobot_bgr.calibration import conformal_progress_ratio
+
+    ok = [rollout([1.0] * 60) for _ in range(5)]
+    args = dict(k=20, n_std=2.0, expected_progress_per_step=RATE)
+    with pytest.raises(ValueError, match="cannot bound the false-trigger rate at 0.1: it needs at least 9"):
+        conformal_progress_ratio(ok, target_false_trigger_rate=0.1, **args)
+    with pytest.raises(ValueError, match="must lie in"):
+        conformal_progress_ratio(ok, target_false_trigger_rate=0.0, **args)
+    lost = rollout([1.0] * 30 + [-1.0] * 15 + [1.0] * 30)  # gave progress back with confidence: score <= 0
+    with pytest.raises(ValueError, match="lost progress with confidence"):
+        conformal_progress_ratio([lost] * 5, target_false_trigger_rate=0.4, **args)
+    cal = conformal_progress_ratio([lost] + ok, target_false_trigger_rate=0.3, **args)  # j = 2: an intact one
+    assert 0 < cal.progress_ratio <= 1 and cal.target_false_trigger_rate == 0.3

@@ -29,6 +29,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-std", type=float, default=None, help="monitor upper bound width (default: 2, the paper's)")
     parser.add_argument("--quantile", type=float, default=0.0, help="fraction of slow successes allowed to be cut")
     parser.add_argument("--margin", type=float, default=0.9, help="factor below the spared rollouts' minimum")
+    parser.add_argument(
+        "--target-false-trigger-rate",
+        type=float,
+        default=None,
+        help="instead: the split-conformal ratio under which a new successful attempt is cut with chance <= this "
+        "(needs >= 1/rate - 1 successful rollouts; --quantile is then unused)",
+    )
     parser.add_argument("--batch-size", type=int, default=8)
 
 
@@ -41,12 +48,12 @@ def _rate(monitor: dict) -> float:
     return monitor["expected_progress_per_step"]
 
 
-def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9) -> dict:
+def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9, target_rate=None) -> dict:
     """What the results keep: the ratio, what it came from, or why the paper's 1 stays.
 
     ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`.
     """
-    from lerobot_bgr.calibration import calibrate_progress_ratio
+    from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio
 
     k, n_std, rate = monitor["k"], monitor["n_std"], _rate(monitor)
     record = {
@@ -58,9 +65,15 @@ def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=
     }
     successes = [t for o, t in zip(outcomes, traces, strict=True) if o.success]
     try:
-        cal = calibrate_progress_ratio(
-            successes, k=k, n_std=n_std, expected_progress_per_step=rate, quantile=quantile, margin=margin
-        )
+        if target_rate is not None:
+            cal = conformal_progress_ratio(
+                successes, k=k, n_std=n_std, expected_progress_per_step=rate, target_false_trigger_rate=target_rate,
+                margin=margin,
+            )  # fmt: skip
+        else:
+            cal = calibrate_progress_ratio(
+                successes, k=k, n_std=n_std, expected_progress_per_step=rate, quantile=quantile, margin=margin
+            )
         return record | cal.to_dict()
     except ValueError as err:
         return record | {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
@@ -75,6 +88,7 @@ def run(args: argparse.Namespace) -> dict:
         args.out,
         **{k: getattr(args, k) for k in ("episodes", "seed", "horizon", "k", "n_std", "quantile", "margin")},
         batch_size=args.batch_size,
+        target_false_trigger_rate=args.target_false_trigger_rate,
     )
 
 
@@ -92,6 +106,7 @@ def calibrate(
     quantile: float = 0.0,
     margin: float = 0.9,
     batch_size: int = 8,
+    target_false_trigger_rate: float | None = None,
 ) -> dict:
     """Roll the bare ``base`` out ``episodes`` times on ``env``'s train variant with the ``value`` head read
     every step, pick ``progress_ratio`` from the successful rollouts, and write the record to ``out`` (JSON)."""
@@ -125,7 +140,10 @@ def calibrate(
         desc=f"{env}/train base rollouts",
         value_traces=traces,
     )
-    record = calibration_record(outcomes, traces, policy.monitor_kwargs(), quantile=quantile, margin=margin)
+    record = calibration_record(
+        outcomes, traces, policy.monitor_kwargs(), quantile=quantile, margin=margin,
+        target_rate=target_false_trigger_rate,
+    )  # fmt: skip
     record |= {"base": base, "value": value, "env": env}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=1))
