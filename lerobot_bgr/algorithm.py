@@ -29,7 +29,7 @@ import torch
 from torch import Tensor
 
 from lerobot_bgr.closed_loop import ClosedLoopRecovery
-from lerobot_bgr.monitor import ProgressMonitor, _env_index
+from lerobot_bgr.monitor import ProgressMonitor, env_index
 from lerobot_bgr.recovery import IntervalRecovery, RetractRecovery
 from lerobot_bgr.skew import AvoidanceMemory, skew_select_batched
 from lerobot_bgr.telemetry import StepRecord
@@ -131,7 +131,7 @@ class BGRController:
 
     def reset(self, env_ids=None) -> None:
         """A new episode for the listed envs: empty avoidance sets, counters, history and recoveries."""
-        ids = _env_index(env_ids, self.num_envs, self.recoveries.device)
+        ids = env_index(env_ids, self.num_envs, self.recoveries.device)
         if self.trigger is not None:
             self.trigger.reset(ids)
         if self.recovery is not None:
@@ -183,14 +183,14 @@ class BGRController:
 
     def num_samples_for(self, env_ids, num_samples: int) -> Tensor:
         """How many chunks each listed env should sample: N once it has a failure to avoid, else 1."""
-        ids = _env_index(env_ids, self.num_envs, self.recoveries.device)
+        ids = env_index(env_ids, self.num_envs, self.recoveries.device)
         if not self.skew:
             return torch.ones(ids.numel(), dtype=torch.long)
         return torch.where(self.memory.counts[ids] > 0, num_samples, 1)
 
     def choose(self, env_ids, candidates: Tensor) -> tuple[Tensor, Tensor]:
         """Line 4 for the listed envs: ``candidates[n, N, H, avoid_dim]`` -> (index[n], clearance[n])."""
-        ids = _env_index(env_ids, self.num_envs, self.recoveries.device)
+        ids = env_index(env_ids, self.num_envs, self.recoveries.device)
         if candidates.shape[0] != ids.numel():
             raise ValueError(f"candidates hold {candidates.shape[0]} envs, {ids.numel()} env ids given")
         points, mask = self.memory.points[ids], self.memory.mask[ids]

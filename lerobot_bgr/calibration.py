@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from lerobot_bgr.progress import _upper_bound, validate_distribution
+from lerobot_bgr.progress import upper_bound_unchecked, validate_distribution
 
 
 def min_progress_ratio(probs: Tensor, k: int, n_std: float, expected_progress_per_step: float) -> float:
@@ -40,7 +40,7 @@ def min_progress_ratio(probs: Tensor, k: int, n_std: float, expected_progress_pe
     validate_distribution(probs, "probs")
     if probs.shape[0] <= k:
         return math.inf
-    ub = _upper_bound(probs[k:].double(), probs[:-k].double(), n_std)
+    ub = upper_bound_unchecked(probs[k:].double(), probs[:-k].double(), n_std)
     return float(ub.min()) / (k * expected_progress_per_step)
 
 

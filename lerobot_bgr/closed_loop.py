@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
-from lerobot_bgr.monitor import _env_index
+from lerobot_bgr.monitor import env_index
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 
 OUTCOMES: tuple[str, ...] = ("home", "budget", "blocked")
@@ -129,7 +129,7 @@ class ClosedLoopRecovery:
     def track(self, state: Tensor, env_ids=None) -> None:
         """Record the listed (acting, not recovering) envs' observed positions: the attempt's path, and the
         episode's first position as home where no home was given."""
-        ids = _env_index(env_ids, self.num_envs, self._phase.device)
+        ids = env_index(env_ids, self.num_envs, self._phase.device)
         if not ids.numel():
             return
         pos = self.space.observed_position(torch.as_tensor(state, dtype=torch.float32).reshape(ids.numel(), -1))
@@ -144,7 +144,7 @@ class ClosedLoopRecovery:
     def start(self, env_ids, state: Tensor, last_action: Tensor | None = None) -> None:
         """Begin the recovery of the listed envs from their observed ``state`` (``[n, S]``) and the action
         executed last (``[n, A]``; for the gripper and the dims this recovery does not drive)."""
-        ids = _env_index(env_ids, self.num_envs, self._phase.device)
+        ids = env_index(env_ids, self.num_envs, self._phase.device)
         n, sp = ids.numel(), self.space
         state = torch.as_tensor(state, dtype=torch.float32).reshape(n, -1)
         if not torch.isfinite(state).all():
@@ -201,7 +201,7 @@ class ClosedLoopRecovery:
     # ------------------------------------------------------------------------------------------ step
     def next_action(self, env_ids, state: Tensor) -> Tensor:
         """The next recovery action (``[n, A]``) of each listed recovering env, from its observed ``state``."""
-        ids = _env_index(env_ids, self.num_envs, self._phase.device)
+        ids = env_index(env_ids, self.num_envs, self._phase.device)
         if not self.active[ids].all():
             raise ValueError(f"envs {ids[~self.active[ids]].tolist()} are not recovering; call start() first")
         sp = self.space
@@ -291,7 +291,7 @@ class ClosedLoopRecovery:
 
     def cancel(self, env_ids=None) -> None:
         """Stop the listed envs' recoveries and forget their episodes (home where none was given, path)."""
-        ids = _env_index(env_ids, self.num_envs, self._phase.device)
+        ids = env_index(env_ids, self.num_envs, self._phase.device)
         self._phase[ids] = _IDLE
         self._path_len[ids] = 0
         if not self._fixed_home:

@@ -7,10 +7,11 @@ import math
 import torch
 from torch import Tensor
 
-from lerobot_bgr.progress import _upper_bound, bin_centers, validate_distribution
+from lerobot_bgr.progress import bin_centers, upper_bound_unchecked, validate_distribution
 
 
-def _env_index(env_ids, num_envs: int, device) -> Tensor:
+def env_index(env_ids, num_envs: int, device) -> Tensor:
+    """``env_ids`` (None = all, a bool mask or indices) as checked indices into ``num_envs`` envs."""
     if env_ids is None:
         return torch.arange(num_envs, device=device)
     ids = torch.as_tensor(env_ids, device=device)
@@ -144,7 +145,7 @@ class ProgressMonitor:
         if ready.any():
             r = ready.nonzero().flatten()
             past = self._history[r, self._count[r] % (self.span + 1)]
-            ub = _upper_bound(p[r], past, self.n_std)  # p was validated above; history holds validated rows
+            ub = upper_bound_unchecked(p[r], past, self.n_std)  # p was validated above; history holds validated rows
             self.last_upper_bound[r] = ub.to(self.last_upper_bound.dtype)
             triggered[r] = ub < self.threshold.to(p.device)[r].to(ub.dtype)
         self._count[triggered] = 0
@@ -157,7 +158,7 @@ class ProgressMonitor:
 
     def reset(self, env_ids=None) -> None:
         """Forget the history of the given envs (all when ``None``): a new episode or attempt begins."""
-        ids = _env_index(env_ids, self.num_envs, self._count.device)
+        ids = env_index(env_ids, self.num_envs, self._count.device)
         self._count[ids] = 0
         self.last_upper_bound[ids] = float("nan")
         self.last_value_mean[ids] = float("nan")

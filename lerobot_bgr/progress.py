@@ -115,11 +115,12 @@ def progress_upper_bound(p_now: Tensor, p_past: Tensor, n_std: float = 2.0) -> T
     _validate_pair(p_now, p_past)
     if not math.isfinite(n_std) or n_std < 0:
         raise ValueError(f"n_std must be a finite number >= 0, got {n_std}")
-    return _upper_bound(p_now, p_past, n_std)
+    return upper_bound_unchecked(p_now, p_past, n_std)
 
 
-def _upper_bound(p_now: Tensor, p_past: Tensor, n_std: float) -> Tensor:
-    """:func:`progress_upper_bound` on inputs the caller has already validated."""
+def upper_bound_unchecked(p_now: Tensor, p_past: Tensor, n_std: float) -> Tensor:
+    """:func:`progress_upper_bound` without its checks, for inputs the caller has validated (the monitor and the
+    calibration call it once per step or window)."""
     mean_now, var_now = _moments(p_now)
     mean_past, var_past = _moments(p_past)
     num_bins = p_now.shape[-1]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from lerobot_bgr.monitor import _env_index
+from lerobot_bgr.monitor import env_index
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 
 
@@ -112,7 +112,7 @@ class RetractRecovery:
         self, env_ids, eef_pos: Tensor, eef_rot: Tensor | None = None, gripper_closed: Tensor | None = None
     ) -> None:
         """Plan the retract of the listed envs from their current pose (``[n, position_dim]``, ``[n, 3]``)."""
-        ids = _env_index(env_ids, self.num_envs, self._plan.device)
+        ids = env_index(env_ids, self.num_envs, self._plan.device)
         n = ids.numel()
         pdim = self.layout.position_dim
         eef_pos = torch.as_tensor(eef_pos, dtype=torch.float32).reshape(-1, pdim)
@@ -173,7 +173,7 @@ class RetractRecovery:
 
     def next_action(self, env_ids=None) -> Tensor:
         """The next recovery action of each listed env (``[n, action_dim]``); advances their cursors."""
-        ids = _env_index(env_ids, self.num_envs, self._plan.device)
+        ids = env_index(env_ids, self.num_envs, self._plan.device)
         if not self.active[ids].all():
             idle = ids[~self.active[ids]].tolist()
             raise ValueError(f"envs {idle} are not recovering; call start() first")
@@ -182,7 +182,7 @@ class RetractRecovery:
         return out
 
     def cancel(self, env_ids=None) -> None:
-        ids = _env_index(env_ids, self.num_envs, self._plan.device)
+        ids = env_index(env_ids, self.num_envs, self._plan.device)
         self._length[ids] = 0
         self._cursor[ids] = 0
 
@@ -220,4 +220,4 @@ class IntervalRecovery:
         return triggered
 
     def reset(self, env_ids=None) -> None:
-        self._count[_env_index(env_ids, self.num_envs, self._count.device)] = 0
+        self._count[env_index(env_ids, self.num_envs, self._count.device)] = 0

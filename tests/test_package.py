@@ -44,6 +44,71 @@ def test_folders_are_not_import_names(tmp_path):
     assert repo not in res.stdout, res.stdout
 
 
+REPO = Path(__file__).resolve().parents[1]
+FIRST_PARTY = ("lerobot_bgr", "lerobot_policy_bgr", "lerobot_bgr_envs")
+SOURCES = [
+    p for d in ("lerobot_bgr", "policies", "envs", "benchmarks", "examples", "tests") for p in (REPO / d).rglob("*.py")
+]
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(REPO).with_suffix("")
+    parts = rel.parts[1:] if rel.parts[0] in ("policies", "envs") else rel.parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, top_level_only: bool):
+    import ast
+
+    tree = ast.parse(path.read_text())
+    nodes = tree.body if top_level_only else ast.walk(tree)
+    for node in nodes:
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in FIRST_PARTY:
+            yield node.module, [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] in FIRST_PARTY:
+                    yield a.name, []
+
+
+def test_no_module_imports_another_modules_private_names():
+    bad = [f"{p.relative_to(REPO)}: from {mod} import {n}" for p in SOURCES
+           for mod, names in _imports(p, top_level_only=False) for n in names
+           if n.startswith("_") and not n.startswith("__")]  # fmt: skip
+    assert not bad, bad
+
+
+def test_first_party_modules_import_each_other_without_cycles():
+    """Module-level imports only (an import inside a function runs later, by design)."""
+    graph: dict[str, set[str]] = {}
+    for p in SOURCES:
+        if p.parts[len(REPO.parts)] in ("lerobot_bgr", "policies", "envs"):
+            graph[_module_name(p)] = {m for m, _ in _imports(p, top_level_only=True)}
+    graph = {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
+    done: set[str] = set()
+
+    def visit(m: str, stack: list[str]) -> None:
+        if m in stack:
+            raise AssertionError(f"import cycle: {' -> '.join(stack[stack.index(m) :] + [m])}")
+        if m in done:
+            return
+        for d in sorted(graph[m]):
+            # a package's __init__ importing its own submodules is no cycle: the submodule's parent is that package
+            if not d.startswith(m + "."):
+                visit(d, [*stack, m])
+        done.add(m)
+
+    for m in sorted(graph):
+        visit(m, [])
+    assert len(graph) > 40  # it saw the code
+
+
+def test_nothing_imports_from_tests_or_edits_sys_path():
+    offenders = [str(p.relative_to(REPO)) for p in SOURCES if p.parts[len(REPO.parts)] != "tests"
+                 and ("sys.path" in p.read_text() or "from tests" in p.read_text())]  # fmt: skip
+    assert not offenders, offenders
+
+
 def test_core_does_not_import_lerobot_or_robosuite(tmp_path):
     res = run_py(
         "import sys, lerobot_bgr, lerobot_bgr.synthetic\nprint(sorted(m for m in sys.modules if m.split('.')[0] "
