@@ -176,11 +176,13 @@ def test_an_interrupted_aggregation_is_redone(tmp_path):
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
+    # 30 short episodes: the interrupted run must still have most of them ahead when the SIGINT lands, also on a
+    # loaded machine (with 12, a run under two parallel test files once finished before it took effect)
     reference = tmp_path / "reference"
-    assert run_collect(reference, 12, workers=2).returncode == 0
+    assert run_collect(reference, 30, workers=2).returncode == 0
     root = tmp_path / "demos"
     proc = subprocess.Popen(
-        collect_cmd(root, 12, 2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+        collect_cmd(root, 30, 2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
         start_new_session=True,
     )  # fmt: skip
     shards = tmp_path / "demos.shards"
@@ -191,12 +193,12 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     t0 = time.time()
     _, err = proc.communicate(timeout=120)
-    assert time.time() - t0 < 30 and proc.returncode != 0
+    assert time.time() - t0 < 30 and proc.returncode != 0, (time.time() - t0, proc.returncode, err[-3000:])
     assert "interrupted:" in err and "Traceback" not in err and "KeyboardInterrupt" not in err
     logged = {json.loads(line)["seed"] for line in (shards / "attempts.jsonl").read_text().splitlines()}
     finished = {int(p.parent.parent.name.split("-")[1]) for p in shards.glob("seed-*/meta/episodes")}
     assert finished and finished <= logged  # every finished episode was logged, so the rerun keeps it
-    res = run_collect(root, 12, workers=2)
+    res = run_collect(root, 30, workers=2)
     assert res.returncode == 0, res.stderr[-2000:]
     same_dataset(root, reference)
 
