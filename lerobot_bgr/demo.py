@@ -6,11 +6,10 @@ import argparse
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from tqdm import tqdm
-
-from lerobot_bgr.algorithm import MODES
-from lerobot_bgr.synthetic import EpisodeResult, PointWorld, run_episode
+if TYPE_CHECKING:  # torch is imported by run_demo, not by `lerobot-bgr demo --help`
+    from lerobot_bgr.synthetic import EpisodeResult
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,6 +65,11 @@ def run_demo(
 ) -> dict:
     """The four methods on ``episodes`` matched seeds of the synthetic point world; prints the table and an
     example episode, writes ``summary.json`` (and ``demo.png`` with ``plots``) to ``out``."""
+    from tqdm import tqdm
+
+    from lerobot_bgr.algorithm import MODES
+    from lerobot_bgr.synthetic import PointWorld, run_episode
+
     if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
     world = PointWorld()

@@ -150,3 +150,16 @@ def test_demo_command_writes_summary_and_plot(tmp_path, episodes, capsys):
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     out = capsys.readouterr().out
     assert "< threshold" in out and "bgr_no_skew" in out
+
+
+def test_help_of_the_console_script_and_of_its_light_subcommands_imports_no_torch(tmp_path):
+    """`lerobot-bgr --help`, `demo --help` and `collect --help` answer at once (well under a second here); the
+    subcommands of the LeRobot policy package import LeRobot, which LeRobot's own registration needs."""
+    res = run_py(
+        "import sys\nfrom lerobot_bgr.cli import build_parser\n"
+        "for c in (None, 'demo', 'collect'):\n    build_parser(c).format_help()\n"
+        "print(sorted(m for m in ('torch', 'lerobot', 'robosuite') if m in sys.modules))",
+        tmp_path,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "[]"
