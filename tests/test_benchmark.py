@@ -239,3 +239,32 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     with pytest.raises(Evaluating):
         benchmark.benchmark(preset, tmp_path)
     assert trained == [("diffusion", steps), ("bgr_value", preset.value_steps)]
+
+
+def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
+    """benchmarks/merge_results.py: two `--tasks` runs become one results.json; overlaps and other settings are
+    refused."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "merge_results", Path(__file__).resolve().parents[1] / "benchmarks" / "merge_results.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def run(env, tasks, lr="1e-3"):
+        per_key = {k: {f"{env}/test": {m: {"mean": 0.5, "std": 0.0} for m in METHODS}} for k in mod.PER_KEY}
+        per_key["episodes"] = {f"{env}/test": {m: [[]] for m in METHODS}}
+        return {"preset": "quick_peers", "config": {"tasks": tasks, "lr": lr}, **per_key,
+                "calibration": {env: {}}, "expert_mean_length": {env: 40.0}, "wall_s": 10.0}  # fmt: skip
+
+    a, b = run("bgr_so101", "{'bgr_so101': ('test',)}"), run("bgr_fetch", "{'bgr_fetch': ('test',)}")
+    merged = mod.merge([a, b])
+    assert set(merged["success"]) == {"bgr_so101/test", "bgr_fetch/test"} and merged["wall_s"] == 20.0
+    assert merged["expert_mean_length"] == {"bgr_so101": 40.0, "bgr_fetch": 40.0}
+    assert [p["tasks"] for p in merged["parts"]] == [["bgr_so101"], ["bgr_fetch"]]
+    with pytest.raises(SystemExit, match="appear in more than one run"):
+        mod.merge([a, a])
+    with pytest.raises(SystemExit, match=r"differ in preset or settings \(\['lr'\]\)"):
+        mod.merge([a, run("bgr_fetch", "{}", lr="1e-4")])
