@@ -10,6 +10,11 @@ import argparse
 import importlib
 import sys
 
+DESCRIPTION = (
+    "Bellman-Guided Retrials for LeRobot: what LeRobot's own CLIs don't cover. Train and evaluate with "
+    "lerobot-train / lerobot-eval --policy.type=bgr_value or bgr."
+)
+
 # subcommand -> (module with add_arguments/run, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("lerobot_bgr.demo", "Algorithm 1 on a synthetic point world: four methods on matched seeds, with plots"),
@@ -50,7 +55,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """All subcommands are listed; only ``command``'s module is imported (LeRobot is slow to import)."""
-    parser = argparse.ArgumentParser(prog="lerobot-bgr", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="lerobot-bgr", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -134,6 +134,7 @@ def test_every_subcommand_has_its_own_help(name, capsys):
     assert done.value.code == 0
     out = capsys.readouterr().out
     assert f"lerobot-bgr {name}" in out and SUBCOMMANDS[name][1].split(" ")[0] in out
+    assert "``" not in out  # plain text, not the docstrings' markup
     options = [line.split()[0] for line in out.splitlines() if line.strip().startswith("--") and "--help" not in line]
     assert options or name == "check"  # every subcommand but check (one positional path) takes options
 
@@ -163,3 +164,15 @@ def test_help_of_the_console_script_and_of_its_light_subcommands_imports_no_torc
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "[]"
+
+
+def test_the_console_scripts_own_help_lists_every_subcommand_in_plain_text(capsys):
+    from lerobot_bgr.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "``" not in out and "lerobot-train" in out
+    for name in ("demo", "collect", "teleop", "benchmark", "calibrate", "select-adversarial", "bundle", "check",
+                 "value-report"):  # fmt: skip
+        assert f"    {name}" in out, name
