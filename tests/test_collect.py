@@ -176,14 +176,17 @@ def test_an_interrupted_aggregation_is_redone(tmp_path):
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
-    # 30 short episodes: the interrupted run must still have most of them ahead when the SIGINT lands, also on a
-    # loaded machine (with 12, a run under two parallel test files once finished before it took effect)
+    # 30 short episodes: the interrupted run still has most of them ahead when the SIGINT lands, also on a
+    # loaded machine
     reference = tmp_path / "reference"
     assert run_collect(reference, 30, workers=2).returncode == 0
     root = tmp_path / "demos"
+    # as from a terminal: SIGINT at its default disposition. A test run started in the background (`nohup ... &`)
+    # inherits an ignored SIGINT, which stays ignored across exec, so Python would install no KeyboardInterrupt
+    # handler in the collection and it would run to the end (seen: exit 0 after the interrupt)
     proc = subprocess.Popen(
         collect_cmd(root, 30, 2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
-        start_new_session=True,
+        start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     shards = tmp_path / "demos.shards"
     deadline = time.time() + 300
