@@ -64,34 +64,4 @@ def __dir__() -> list[str]:
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "ACTION_SPACES",
-    "DEFAULT_NUM_BINS",
-    "MODES",
-    "ActionLayout",
-    "ActionSpace",
-    "AvoidanceMemory",
-    "BGRController",
-    "BGRStepLoop",
-    "ClosedLoopRecovery",
-    "IntervalRecovery",
-    "ProgressMonitor",
-    "SKEW_POINTS",
-    "RetractRecovery",
-    "StepOutput",
-    "StepRecord",
-    "bellman_suboptimal",
-    "bin_centers",
-    "candidate_clearance",
-    "delta_distribution",
-    "delta_support",
-    "expected_progress",
-    "kstep_bellman_target",
-    "progress_to_bin",
-    "progress_upper_bound",
-    "skew_select",
-    "skew_select_batched",
-    "soft_bin_targets",
-    "strategy_points",
-    "validate_distribution",
-]
+__all__ = sorted(_EXPORTS)  # the public names are the keys of _EXPORTS
