@@ -36,6 +36,7 @@ from lerobot_bgr.telemetry import StepRecord
 
 Mode = Literal["base", "interval", "bgr_no_skew", "bgr"]
 MODES: tuple[str, ...] = ("base", "interval", "bgr_no_skew", "bgr")
+STRIDE_PHASES: tuple[str, ...] = ("staggered", "aligned")  # which envs a strided monitor scores at a step
 
 
 class BGRController:
@@ -50,7 +51,10 @@ class BGRController:
         avoid_dim: int,
         skew: bool,
         max_recoveries: int | None = 20,
+        stride_phase: str = "staggered",
     ) -> None:
+        if stride_phase not in STRIDE_PHASES:
+            raise ValueError(f"stride_phase must be one of {STRIDE_PHASES}, got {stride_phase!r}")
         if trigger is not None:
             if trigger.num_envs != num_envs:
                 raise ValueError(f"trigger was built for {trigger.num_envs} envs, controller for {num_envs}")
@@ -65,10 +69,12 @@ class BGRController:
         self.num_envs = num_envs
         self.trigger, self.recovery, self.skew = trigger, recovery, skew
         self.max_recoveries = max_recoveries
+        self.stride_phase = stride_phase
         self.memory = AvoidanceMemory(num_envs, avoid_dim, capacity=max(1, min(max_recoveries or 8, 32)))
         self.recoveries = torch.zeros(num_envs, dtype=torch.long)
         self.trigger_steps: list[list[int]] = [[] for _ in range(num_envs)]
         self._step = torch.zeros(num_envs, dtype=torch.long)
+        self._clock = 0  # control steps since construction, shared by all envs (the aligned stride's phase)
 
     @classmethod
     def from_mode(
@@ -81,6 +87,7 @@ class BGRController:
         monitor_kwargs: dict | None = None,
         interval_steps: int | None = None,
         max_recoveries: int | None = 20,
+        stride_phase: str = "staggered",
     ) -> BGRController:
         """The four methods of the paper's comparison, through one code path."""
         if mode not in MODES:
@@ -101,6 +108,7 @@ class BGRController:
             avoid_dim=avoid_dim,
             skew=mode == "bgr",
             max_recoveries=max_recoveries,
+            stride_phase=stride_phase,
         )
 
     @property
@@ -112,15 +120,21 @@ class BGRController:
     def values_due(self) -> Tensor:
         """``[num_envs]`` bool: whose value distribution :meth:`observe` reads at the coming step.
 
-        All envs every step, unless the monitor scores every ``stride``-th step only; the envs' phases are
-        staggered (env ``i`` at steps ``t`` with ``(t + i) % stride == 0``), so a vectorised rollout scores
-        about ``num_envs / stride`` envs per step rather than all of them every ``stride`` steps.
+        All envs every step, unless the monitor scores every ``stride``-th step only. Then ``stride_phase``
+        says which: ``"staggered"`` — env ``i`` at its steps ``t`` with ``(t + i) % stride == 0``, so a
+        vectorised rollout scores about ``num_envs / stride`` envs per step (the value head's cost is spread
+        evenly: the lowest per-step peak); ``"aligned"`` — every env on the same steps (every ``stride``-th
+        call of :meth:`observe` since construction), so the head runs one batched pass over all envs every
+        ``stride`` steps (the lowest mean where a batch of ``num_envs`` costs less than ``num_envs`` batches of
+        one, as on a GPU or with a CNN head on a CPU).
         """
         if not self.needs_values:
             return torch.zeros(self.num_envs, dtype=torch.bool)
         stride = self.trigger.stride
         if stride == 1:
             return torch.ones(self.num_envs, dtype=torch.bool)
+        if self.stride_phase == "aligned":
+            return torch.full((self.num_envs,), self._clock % stride == 0)
         return (self._step + torch.arange(self.num_envs)) % stride == 0
 
     @property
@@ -174,6 +188,7 @@ class BGRController:
                 for i in ids.tolist():
                     self.trigger_steps[i].append(int(self._step[i]))
         self._step += 1
+        self._clock += 1
         return triggered
 
     def recovery_actions(self, env_ids, *inputs: Tensor) -> Tensor:

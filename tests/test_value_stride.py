@@ -1,6 +1,6 @@
-"""``--policy.value_stride``: the value head scores each env every s-th step (staggered across envs), and the
-monitor then triggers exactly where the rule on those scored steps says (a departure from the paper's every
-step, off by default)."""
+"""``--policy.value_stride``: the value head scores each env every s-th step (staggered across envs, or
+aligned: all envs on the same steps), and the monitor then triggers exactly where the rule on those scored
+steps says (a departure from the paper's every step, off by default)."""
 
 import numpy as np
 import pytest
@@ -36,11 +36,11 @@ def scripted_values(num_envs: int, steps: int, seed: int = 0) -> torch.Tensor:
     return torch.nn.functional.one_hot(torch.from_numpy(idx), 50).float()
 
 
-@pytest.mark.parametrize("stride", [2, 4])
-def test_strided_scoring_runs_the_head_on_one_env_in_s_and_triggers_by_the_rule(ckpts, stride):
+@pytest.mark.parametrize(("stride", "phase"), [(2, "staggered"), (4, "staggered"), (4, "aligned")])
+def test_strided_scoring_runs_the_head_on_one_env_in_s_and_triggers_by_the_rule(ckpts, stride, phase):
     num_envs, steps, k = 4, 60, 8
     policy, pre, _ = make_bgr(*ckpts, mode="bgr_no_skew", k=k, value_stride=stride, max_recoveries=None,
-                              recovery={"max_steps": 3})  # fmt: skip
+                              value_stride_phase=phase, recovery={"max_steps": 3})  # fmt: skip
     trace = scripted_values(num_envs, steps)
     scored_rows, t = [], [0]
 
@@ -54,8 +54,11 @@ def test_strided_scoring_runs_the_head_on_one_env_in_s_and_triggers_by_the_rule(
     batch = pre(batch_of(num_envs))
     for t[0] in range(steps):
         policy.select_action(dict(batch))
-    assert sum(scored_rows) == num_envs * steps // stride  # staggered: one env in `stride` per step
-    assert max(scored_rows) <= -(-num_envs // stride)
+    assert sum(scored_rows) == num_envs * steps // stride  # either way: one env-step in `stride` is scored
+    if phase == "staggered":  # spread: about num_envs / stride envs at every step
+        assert max(scored_rows) <= -(-num_envs // stride)
+    else:  # one batched pass over every env, every stride-th step
+        assert scored_rows == [num_envs] * (steps // stride)
     # the rule by hand, per env, on its scored steps: restart the attempt at each trigger, skip recoveries
     records = policy.telemetry
     threshold = k * policy.monitor_kwargs()["expected_progress_per_step"]
@@ -65,7 +68,8 @@ def test_strided_scoring_runs_the_head_on_one_env_in_s_and_triggers_by_the_rule(
         for r in mine:
             # a recovery step (not the trigger step, which was judged) is not judged
             was_recovering = r.recovering and not r.triggered
-            judged = (r.step + e) % stride == 0 and not was_recovering
+            offset = e if phase == "staggered" else 0  # no env resets here: the shared clock is r.step
+            judged = (r.step + offset) % stride == 0 and not was_recovering
             assert np.isnan(r.value_mean) != judged, (e, r.step)
             want = False
             if judged:
@@ -82,3 +86,8 @@ def test_strided_scoring_runs_the_head_on_one_env_in_s_and_triggers_by_the_rule(
 def test_a_stride_that_does_not_divide_k_is_refused_at_build(ckpts):
     with pytest.raises(ValueError, match=r"--policy.value_stride must be >= 1 and divide --policy.k=8, got 3"):
         make_bgr(*ckpts, k=8, value_stride=3)
+
+
+def test_an_unknown_stride_phase_is_refused_at_build(ckpts):
+    with pytest.raises(ValueError, match=r"--policy.value_stride_phase must be one of staggered, aligned, got 'even'"):
+        make_bgr(*ckpts, k=8, value_stride=4, value_stride_phase="even")

@@ -13,7 +13,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-from lerobot_bgr.algorithm import MODES
+from lerobot_bgr.algorithm import MODES, STRIDE_PHASES
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
 from lerobot_policy_bgr.bgr.geometry import V1_FIELDS, ActionSpaceConfig, RecoveryConfig, SkewConfig, migrate_v1
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
@@ -86,6 +86,10 @@ class BGRConfig(PreTrainedConfig):
     # compares values k steps apart (k must be a multiple), so a shortfall is seen up to value_stride - 1 steps
     # later, for 1 / value_stride of the value head's cost (docs/decisions.md, "Cost per step")
     value_stride: int = 1
+    # which envs a value_stride > 1 scores at a step: "staggered" (env i at steps t with (t + i) % s == 0: about
+    # num_envs / s per step, the lowest per-step peak) or "aligned" (all envs every s-th step: one batched pass,
+    # the lowest mean where batching pays, e.g. a camera value head over many envs or on a GPU)
+    value_stride_phase: str = "staggered"
     expected_progress_per_step: float | None = None  # None: 1 / mean demo length, recorded by the value head
     num_bins: int = DEFAULT_NUM_BINS
     interval_steps: int | None = None  # None: mean demo length + interval_buffer (the paper's tuning)
@@ -186,6 +190,9 @@ class BGRConfig(PreTrainedConfig):
             raise ValueError(
                 f"--policy.value_stride must be >= 1 and divide --policy.k={self.k}, got {self.value_stride}"
             )
+        if self.value_stride_phase not in STRIDE_PHASES:
+            phases = ", ".join(STRIDE_PHASES)
+            raise ValueError(f"--policy.value_stride_phase must be one of {phases}, got {self.value_stride_phase!r}")
         if not (math.isfinite(self.n_std) and self.n_std >= 0):
             raise ValueError(f"--policy.n_std must be a finite number >= 0, got {self.n_std}")
         if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):

@@ -225,6 +225,7 @@ class BGRPolicy(PreTrainedPolicy):
             monitor_kwargs=monitor,
             interval_steps=interval,
             max_recoveries=cfg.max_recoveries,
+            stride_phase=cfg.value_stride_phase,
         )
 
     def make_step_loop(self, num_envs: int) -> BGRStepLoop:
