@@ -8,7 +8,7 @@ from point_policies import REPO, make_bgr, make_checkpoint, point_value_config, 
 
 from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
-from lerobot_policy_bgr.bgr.sampling import generate_chunks, splits_encoding
+from lerobot_policy_bgr.bgr.sampling import generate_candidates, generate_chunks, inference_steps, splits_encoding
 
 
 @pytest.fixture(scope="module", params=["state", "pixels_state"])
@@ -109,3 +109,39 @@ def test_the_paper_path_is_still_available(policy):
         finally:
             policy.config.encode_once = True
     torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-4)
+
+
+def test_candidates_can_be_denoised_in_fewer_steps_and_single_chunks_keep_the_bases(policy):
+    """``candidate_steps``: the rows of envs drawing several chunks run that many UNet passes, an env drawing one
+    keeps the base's; each part equals what a whole call at its own step count gives (same noise)."""
+    history = policy._state.history
+    base = policy.base
+    own = base.diffusion.num_inference_steps
+    env_ids, counts = torch.tensor([2, 0, 1]), torch.tensor([3, 1, 4])
+    noise = torch.randn(8, base.config.horizon, 2, generator=torch.Generator().manual_seed(2))
+    calls = []
+    unet_forward = base.diffusion.unet.forward
+    base.diffusion.unet.forward = lambda x, *a, **k: calls.append(x.shape[0]) or unet_forward(x, *a, **k)
+    try:
+        with torch.no_grad():
+            mixed = generate_candidates(base, history, env_ids, counts, noise, candidate_steps=3)
+            assert sorted(calls) == sorted([1] * own + [7] * 3)  # env 0 alone at the base's steps, 3 + 4 rows at 3
+            assert base.diffusion.num_inference_steps == own  # restored
+            with inference_steps(base, 3):
+                fewer = generate_chunks(base, history, env_ids, counts, noise)
+            full = generate_chunks(base, history, env_ids, counts, noise)
+            unchanged = generate_candidates(base, history, env_ids, counts, noise, candidate_steps=None)
+    finally:
+        base.diffusion.unet.forward = unet_forward
+    many = torch.tensor([True] * 3 + [False] + [True] * 4)
+    torch.testing.assert_close(mixed[many], fewer[many], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(mixed[~many], full[~many], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(unchanged, full, atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(fewer[many], full[many], atol=1e-3)  # fewer steps do change the candidates
+
+
+def test_candidate_steps_beyond_the_training_timesteps_are_refused(policy):
+    with pytest.raises(ValueError, match=r"candidate_num_inference_steps=1000 exceeds the base's 100 training"):
+        make_bgr(policy.config.base_policy_path, policy.config.value_policy_path, candidate_num_inference_steps=1000)
+    with pytest.raises(ValueError, match=r"--policy.candidate_num_inference_steps must be >= 1, got 0"):
+        make_bgr(policy.config.base_policy_path, policy.config.value_policy_path, candidate_num_inference_steps=0)

@@ -79,6 +79,10 @@ class BGRConfig(PreTrainedConfig):
     # encode each env's observations once and share the encoding among its num_samples candidates (the same
     # chunks as repeating the observation; False samples the repeated rows, e.g. to compare)
     encode_once: bool = True
+    # denoising steps for the num_samples candidates of an env that has failed before (None: the base's own, the
+    # paper); fewer cut what skew costs on a CPU, where the N-row denoising loop is most of it (beyond the paper:
+    # docs/decisions.md, "Cost per step"). An env drawing one chunk always uses the base's steps
+    candidate_num_inference_steps: int | None = None
     k: int = 20
     n_std: float = 2.0
     progress_ratio: float = 1.0
@@ -206,6 +210,9 @@ class BGRConfig(PreTrainedConfig):
             raise ValueError(f"--policy.max_recoveries must be >= 0, got {self.max_recoveries}")
         if self.base_num_inference_steps is not None and self.base_num_inference_steps < 1:
             raise ValueError(f"--policy.base_num_inference_steps must be >= 1, got {self.base_num_inference_steps}")
+        steps = self.candidate_num_inference_steps
+        if steps is not None and steps < 1:
+            raise ValueError(f"--policy.candidate_num_inference_steps must be >= 1, got {steps}")
         for part in (self.action_space, self.recovery, self.skew):
             part.validate()
         if self.recovery.mode == "open_loop" and self.action_space.type != "absolute_ee":
@@ -214,6 +221,11 @@ class BGRConfig(PreTrainedConfig):
                 f"{self.action_space.type} actions need --policy.recovery.mode=closed_loop"
             )
         self.resolve_sub_configs()
+        if steps is not None and steps > self.base.num_train_timesteps:
+            raise ValueError(
+                f"--policy.candidate_num_inference_steps={steps} exceeds the base's {self.base.num_train_timesteps} "
+                "training timesteps"
+            )
         if self.value.num_bins != self.num_bins:
             raise ValueError(f"the value head has {self.value.num_bins} bins, the bgr config expects {self.num_bins}")
 

@@ -18,7 +18,7 @@ from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
-from lerobot_policy_bgr.bgr.sampling import generate_chunks
+from lerobot_policy_bgr.bgr.sampling import generate_candidates
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
 from lerobot_policy_bgr.checkpoint_safety import check_bgr_checkpoint, local_checkpoint
 
@@ -330,8 +330,12 @@ class BGRPolicy(PreTrainedPolicy):
         per-env calls; by default every row draws its own.
         """
         rows = torch.repeat_interleave(env_ids, counts)
-        # normalised [R, n_action_steps, A]; each env's observations encoded once for all its candidates
-        actions = generate_chunks(self.base, self._state.history, env_ids, counts, noise, self.config.encode_once)
+        # normalised [R, n_action_steps, A]; each env's observations encoded once for all its candidates, which
+        # are denoised in candidate_num_inference_steps steps where set
+        cfg = self.config
+        actions = generate_candidates(
+            self.base, self._state.history, env_ids, counts, noise, cfg.encode_once, cfg.candidate_num_inference_steps
+        )
         chunks = self.base_sub.postprocessor(actions).cpu()
         bad = ~torch.isfinite(chunks.flatten(1)).all(-1)
         if bad.any():

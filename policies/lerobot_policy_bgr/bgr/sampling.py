@@ -7,12 +7,19 @@ differ. :func:`generate_chunks` therefore computes the global conditioning once 
 env's N rows; with the same noise the chunks equal those of repeating the observation N times (eval mode has no
 random crop or dropout; ``tests/test_sampling.py``).
 
+``candidate_steps`` (``--policy.candidate_num_inference_steps``, beyond the paper, off by default) denoises the
+chunks of an env that draws N > 1 candidates in fewer steps than the base's own sampler: on a CPU the N-row
+denoising loop is most of what skew costs, and a DDIM sampler with fewer steps is the standard way to trade a
+little sample quality for time. An env drawing one chunk keeps the base's steps (it is the base policy then).
+
 It relies on two methods of LeRobot 0.6.1's ``DiffusionModel`` (``_prepare_global_conditioning`` and
 ``conditional_sample``, the two halves of its ``generate_actions``); a base without them (another LeRobot
 version, another diffusion-style policy) is sampled through its public ``predict_action_chunk`` on repeated rows.
 """
 
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 import torch
 from lerobot.utils.constants import OBS_IMAGES
@@ -61,3 +68,49 @@ def generate_chunks(
     sample = model.conditional_sample(int(counts.sum()), global_cond=global_cond, noise=noise)
     start = base.config.n_obs_steps - 1
     return sample[:, start : start + base.config.n_action_steps]
+
+
+@contextmanager
+def inference_steps(base, steps: int | None):
+    """Run ``base``'s diffusion sampler with ``steps`` denoising steps inside the block (None: its own)."""
+    model = base.diffusion
+    own = model.num_inference_steps
+    if steps is not None:
+        model.num_inference_steps = steps
+    try:
+        yield
+    finally:
+        model.num_inference_steps = own
+
+
+def generate_candidates(
+    base,
+    history: dict[str, Tensor],
+    env_ids: Tensor,
+    counts: Tensor,
+    noise: Tensor | None = None,
+    encode_once: bool = True,
+    candidate_steps: int | None = None,
+) -> Tensor:
+    """:func:`generate_chunks`, with the rows of envs drawing more than one chunk denoised in
+    ``candidate_steps`` steps (None: every row in the base's own): two calls, rows back in their order."""
+    counts = counts.long()
+    many = counts > 1
+    if candidate_steps is None or not many.any():
+        return generate_chunks(base, history, env_ids, counts, noise, encode_once)
+    if many.all():
+        with inference_steps(base, candidate_steps):
+            return generate_chunks(base, history, env_ids, counts, noise, encode_once)
+    row_many = torch.repeat_interleave(many, counts)  # which output rows belong to a multi-candidate env
+    parts = {}
+    for flag, steps in ((False, None), (True, candidate_steps)):
+        sel = many == flag
+        rows = row_many == flag
+        with inference_steps(base, steps):
+            parts[flag] = generate_chunks(
+                base, history, env_ids[sel], counts[sel], None if noise is None else noise[rows], encode_once
+            )
+    out = parts[True].new_empty((int(counts.sum()), *parts[True].shape[1:]))
+    out[row_many.to(out.device)] = parts[True]
+    out[~row_many.to(out.device)] = parts[False]
+    return out
