@@ -8,12 +8,17 @@ one ResNet-18 (GroupNorm) in both the diffusion and the value head. Horizon 16, 
 base's sampler DDIM-10 and DDPM-100. For 1 and 8 envs it times ``select_action`` of the bare diffusion, then of
 bgr before any failure (value head + monitor, one chunk) and after failures (every env holds an avoidance point,
 so each chunk boundary samples N chunks per env; N = 1, 3, 10), for the cost options of
-``docs/decisions.md`` ("Cost per step"): ``value_stride`` (score every s-th step), a value head on 48x48
-images (``--policy.value.resize_shape``) and ``encode_once=false`` (today's repeated rows, for comparison).
+``docs/decisions.md`` ("Cost per step"): ``value_stride`` (score every s-th step; staggered across envs, or
+``value_stride_phase=aligned``: all envs in one batched pass), a value head on 48x48 images
+(``--policy.value.resize_shape``), candidates denoised in half the base's steps
+(``candidate_num_inference_steps``) and ``encode_once=false`` (repeated rows, for comparison).
 
 Per setting: mean, p95 and max ms per control step over all timed steps (chunk boundaries included: the spike
-the mean hides), the ratio of the means to the bare policy of the same obs / sampler / env count, measured in
-the same run, and bgr's time split into value head, monitor, sampling and skew. Writes ``overhead.json`` (every
+the mean hides), the ratio of the means to the bare policy of the same obs / sampler / env count, and bgr's time
+split into value head, monitor, sampling and skew. The bare policy is timed *between* each setting's steps, in
+alternating blocks of one chunk (8 steps), and each ratio is against those paired bare steps, so a busy moment of
+the machine slows both sides of a ratio alike; the "bare diffusion" row pools every paired bare block. bgr runs
+with ``k = 20`` (the robosuite tasks'), so strides 2, 4, 5 and 10 all divide it. Writes ``overhead.json`` (every
 number, with the machine) and ``overhead.md`` (the table) to ``--out``.
 """
 
@@ -69,36 +74,52 @@ class Timers:
         setattr(obj, attr, timed)
 
 
-def time_steps(step_fn, steps: int, repeats: int) -> np.ndarray:
-    """Milliseconds of each of ``repeats x steps`` control steps, after one warm-up chunk."""
-    for _ in range(8):
-        step_fn()
-    out = []
-    for _ in range(repeats * steps):
-        t0 = time.perf_counter()
-        step_fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return np.asarray(out)
+def time_paired(bare_step, step, steps: int, repeats: int, block: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Milliseconds of each of ``repeats x steps`` control steps of ``bare_step`` and of ``step``, timed in
+    alternating blocks of ``block`` steps (one chunk each), after a warm-up chunk of each: whatever else the
+    machine does meanwhile falls on both alike, so their ratio is steadier than two separate timings."""
+    for _ in range(block):
+        bare_step()
+        step()
+    bare, bgr = [], []
+    for _ in range(-(-repeats * steps // block)):
+        for fn, out in ((bare_step, bare), (step, bgr)):
+            for _ in range(block):
+                t0 = time.perf_counter()
+                fn()
+                out.append((time.perf_counter() - t0) * 1e3)
+    return np.asarray(bare), np.asarray(bgr)
 
 
 def summary(ms: np.ndarray) -> dict:
     return {"mean": float(ms.mean()), "p95": float(np.percentile(ms, 95)), "max": float(ms.max())}
 
 
+K = 20  # the robosuite tasks' k: every stride below divides it
+ALIGNED = {"value_stride_phase": "aligned"}
+HALF = "half"  # candidate_num_inference_steps: half the base's own steps (DDIM-5 / DDPM-50)
 # (label, N chunks after failure or None before any failure, bgr config overrides, value head overrides)
 SETTINGS = [
     ("before failures", None, {}, {}),
     ("before failures, value_stride=2", None, {"value_stride": 2}, {}),
     ("before failures, value_stride=4", None, {"value_stride": 4}, {}),
+    ("before failures, value_stride=4 aligned", None, {"value_stride": 4, **ALIGNED}, {}),
+    ("before failures, value_stride=5 aligned", None, {"value_stride": 5, **ALIGNED}, {}),
+    ("before failures, value_stride=10 aligned", None, {"value_stride": 10, **ALIGNED}, {}),
     ("before failures, value 48x48", None, {}, {"resize_shape": (48, 48)}),
-    ("before failures, value 48x48 + stride 4", None, {"value_stride": 4}, {"resize_shape": (48, 48)}),
+    ("before failures, value 48x48 + stride 4 aligned", None, {"value_stride": 4, **ALIGNED},
+     {"resize_shape": (48, 48)}),
     ("after failure, N=1", 1, {}, {}),
     ("after failure, N=3", 3, {}, {}),
     ("after failure, N=10", 10, {}, {}),
     ("after failure, N=10, rows repeated", 10, {"encode_once": False}, {}),
     ("after failure, N=10, value_stride=4", 10, {"value_stride": 4}, {}),
-]
+    ("after failure, N=10, candidates at half steps", 10, {"candidate_num_inference_steps": HALF}, {}),
+    ("after failure, N=10, half steps + stride 5 aligned", 10,
+     {"candidate_num_inference_steps": HALF, "value_stride": 5, **ALIGNED}, {}),
+]  # fmt: skip
 STATE_SKIPS = ("48x48", "rows repeated")  # no camera: nothing to resize or encode
+DDPM_ROWS = ("before failures", "value_stride=4 aligned", "value_stride=10 aligned", "N=1", "N=10")  # DDPM: slow
 
 
 def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict):
@@ -156,19 +177,22 @@ def run(args) -> list[dict]:
                             bare_post(bare.select_action(bare_pre(dict(batch))))
 
                     bare.reset()
-                    t_bare = summary(time_steps(bare_step, steps, args.repeats))
-                    common = {"obs": obs, "sampler": f"{scheduler}-{10 if scheduler == 'DDIM' else 100}",
-                              "envs": num_envs, "threads": args.threads}  # fmt: skip
-                    rows.append(common | {"setting": "bare diffusion", "ms": t_bare, "x_bare": 1.0, "split": {}})
-                    print(line(rows[-1]), flush=True)
+                    own_steps = 10 if scheduler == "DDIM" else 100
+                    common = {"obs": obs, "sampler": f"{scheduler}-{own_steps}", "envs": num_envs,
+                              "threads": args.threads}  # fmt: skip
+                    bare_row = common | {"setting": "bare diffusion", "x_bare": 1.0, "split": {}}
+                    rows.append(bare_row)
+                    all_bare = []
                     for label, n, overrides, value_overrides in SETTINGS:
                         if obs == "state" and any(s in label for s in STATE_SKIPS):
                             continue
-                        if scheduler == "DDPM" and ("stride=2" in label or "48x48 +" in label or "N=3" in label):
+                        if scheduler == "DDPM" and not any(label.endswith(r) for r in DDPM_ROWS):
                             continue  # DDPM-100: the main rows only (each step of it is slow here)
+                        if overrides.get("candidate_num_inference_steps") == HALF:
+                            overrides = overrides | {"candidate_num_inference_steps": own_steps // 2}
                         _, value = build(tmp, obs, scheduler, value_overrides)
                         policy, pre, post = make_bgr_policy(
-                            "bgr_point", "test", base, value, "bgr", {"num_samples": n or 1, **overrides},
+                            "bgr_point", "test", base, value, "bgr", {"k": K, "num_samples": n or 1, **overrides},
                             obs_type=obs_type, image_size=84,
                         )  # fmt: skip
                         policy.eval()
@@ -187,13 +211,17 @@ def run(args) -> list[dict]:
                         if n is not None:
                             with torch.inference_mode():  # the rollout state was made under inference mode
                                 policy.controller.memory.add(torch.arange(num_envs), torch.full((num_envs, 2), 0.4))
-                        ms = time_steps(step, steps, args.repeats)
+                        ms_bare, ms = time_paired(bare_step, step, steps, args.repeats)
+                        all_bare.append(ms_bare)
                         timed = len(ms) + 8
                         split = {k: v / timed * 1e3 for k, v in timers.total.items()}
                         row = common | {"setting": label, "ms": summary(ms), "split": split}
-                        row["x_bare"] = row["ms"]["mean"] / t_bare["mean"]
+                        row["bare_ms"] = summary(ms_bare)  # the bare policy's steps timed between this one's
+                        row["x_bare"] = row["ms"]["mean"] / row["bare_ms"]["mean"]
                         rows.append(row)
                         print(line(row), flush=True)
+                    bare_row["ms"] = summary(np.concatenate(all_bare))  # every paired bare block pooled
+                    print(line(bare_row), flush=True)
     return rows
 
 
@@ -216,7 +244,7 @@ HEADER = (
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=32, help="timed control steps per repeat (a multiple of 8)")
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--obs", nargs="+", choices=["state", "pixels"], default=["state", "pixels"])
     ap.add_argument("--schedulers", nargs="+", choices=["DDIM", "DDPM"], default=["DDIM", "DDPM"])
     ap.add_argument("--envs", nargs="+", type=int, default=[1, 8])

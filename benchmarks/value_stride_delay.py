@@ -8,7 +8,7 @@ attempt) with the value head recorded at every step, on ``train`` (held-out star
 there are the attempts a monitor must spare) and on ``test`` (the hidden perturbation: the env flags the step
 an attempt starts failing, ``first_failure_step``). Then it replays the progress monitor of the bgr config the
 task uses (k, n_std, progress_ratio 1 and the value head's rate) on the *same* traces at each stride, scoring
-env phase 0 (steps 0, s, 2s, ...), and reports per stride:
+each of the s phases (steps p, p + s, p + 2s, ...) and averaging over them, and reports per stride:
 
 * detection on ``test``: of the episodes whose attempt fails (flagged), the share the monitor catches before the
   episode ends, and the mean / median steps from the flagged start of the failure to the trigger;
@@ -33,10 +33,11 @@ from lerobot_policy_bgr.evaluate import evaluate
 from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 
-def first_trigger(trace: torch.Tensor, monitor: dict, stride: int, start: int = 0) -> int | None:
-    """The first step >= ``start`` at which a monitor scoring every ``stride``-th step triggers on ``trace``."""
+def first_trigger(trace: torch.Tensor, monitor: dict, stride: int, start: int = 0, phase: int = 0) -> int | None:
+    """The first step >= ``start`` at which a monitor scoring steps ``phase, phase + stride, ...`` triggers on
+    ``trace``."""
     m = ProgressMonitor(**(monitor | {"stride": stride}))
-    for t in range(0, len(trace), stride):
+    for t in range(phase, len(trace), stride):
         if m.update(trace[t][None].double())[0] and t >= start:
             return t
     return None
@@ -60,20 +61,23 @@ def record(args) -> tuple[dict, dict]:
 
 
 def replay(runs: dict, monitor: dict, s: int) -> dict:
-    """Detection on test and false triggers on train successes for a monitor scoring every ``s``-th step."""
-    false = [first_trigger(t, monitor, s) is not None for ok, _, t in runs["train"] if ok]
+    """Detection on test and false triggers on train successes for a monitor scoring every ``s``-th step,
+    averaged over the ``s`` phases a scored step can have (where the failure starts between two scored steps is
+    chance: an env's phase is its index when staggered, the shared clock's when aligned)."""
+    successes = [t for ok, _, t in runs["train"] if ok]
+    false = [np.mean([first_trigger(t, monitor, s, phase=p) is not None for p in range(s)]) for t in successes]
     failing = [(f, t) for _, f, t in runs["test"] if f is not None]
-    delays = []
+    delays, detected = [], 0.0
     for onset, t in failing:
-        hit = first_trigger(t, monitor, s, start=onset)
-        if hit is not None:
-            delays.append(hit - onset)
+        hits = [first_trigger(t, monitor, s, start=onset, phase=p) for p in range(s)]
+        delays += [h - onset for h in hits if h is not None]
+        detected += np.mean([h is not None for h in hits])
     return {
         "stride": s,
         "train_successes": len(false),
         "false_trigger_rate": float(np.mean(false)) if false else None,
         "test_failing_attempts": len(failing),
-        "detected": len(delays),
+        "detected": float(detected),
         "delay_mean": float(np.mean(delays)) if delays else None,
         "delay_median": float(np.median(delays)) if delays else None,
     }
@@ -117,8 +121,9 @@ def main() -> None:
         ratio = r["delay_mean"] / ref["delay_mean"] if r["delay_mean"] and ref["delay_mean"] else float("nan")
         ftr = "–" if r["false_trigger_rate"] is None else f"{r['false_trigger_rate']:.2f}"
         mean, median = (float("nan") if r[key] is None else r[key] for key in ("delay_mean", "delay_median"))
+        found = f"{r['detected']:.1f}/{r['test_failing_attempts']}"
         print(f"| {r['progress_ratio']:.3f} | {r['stride']} | {ftr} ({r['train_successes']} successes) | "
-              f"{r['detected']}/{r['test_failing_attempts']} | {mean:.1f} | {median:.1f} | {ratio:.2f}× |")  # fmt: skip
+              f"{found} | {mean:.1f} | {median:.1f} | {ratio:.2f}× |")  # fmt: skip
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         out = {"env": args.env, "monitor": monitor, "episodes": args.episodes, "seed": args.seed,
