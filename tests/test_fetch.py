@@ -70,7 +70,6 @@ def test_hidden_wall_stops_the_straight_carry_not_the_arc():
         np.testing.assert_array_equal(a[k], b[k])
 
 
-
 def test_the_peers_adroit_notice_is_dropped():
     """gymnasium-robotics prints a notice about its Adroit envs' rewards on import (irrelevant to Fetch; once per
     collect worker); getting the peer's env class through our wrapper drops that line."""
