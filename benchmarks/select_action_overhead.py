@@ -119,7 +119,7 @@ SETTINGS = [
      {"candidate_num_inference_steps": HALF, "value_stride": 5, **ALIGNED}, {}),
 ]  # fmt: skip
 STATE_SKIPS = ("48x48", "rows repeated")  # no camera: nothing to resize or encode
-DDPM_ROWS = ("before failures", "value_stride=4 aligned", "value_stride=10 aligned", "N=1", "N=10")  # DDPM: slow
+DDPM_ROWS = ("before failures", "value_stride=10 aligned", "N=1", "N=10", "candidates at half steps")  # DDPM: slow
 
 
 def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict):
