@@ -27,20 +27,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_bgr import ProgressMonitor
+from lerobot_bgr.calibration import first_trigger
 from lerobot_policy_bgr.benchmark_presets import TASKS
 from lerobot_policy_bgr.evaluate import evaluate
 from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
-
-
-def first_trigger(trace: torch.Tensor, monitor: dict, stride: int, start: int = 0, phase: int = 0) -> int | None:
-    """The first step >= ``start`` at which a monitor scoring steps ``phase, phase + stride, ...`` triggers on
-    ``trace``."""
-    m = ProgressMonitor(**(monitor | {"stride": stride}))
-    for t in range(phase, len(trace), stride):
-        if m.update(trace[t][None].double())[0] and t >= start:
-            return t
-    return None
 
 
 def record(args) -> tuple[dict, dict]:
@@ -65,11 +55,11 @@ def replay(runs: dict, monitor: dict, s: int) -> dict:
     averaged over the ``s`` phases a scored step can have (where the failure starts between two scored steps is
     chance: an env's phase is its index when staggered, the shared clock's when aligned)."""
     successes = [t for ok, _, t in runs["train"] if ok]
-    false = [np.mean([first_trigger(t, monitor, s, phase=p) is not None for p in range(s)]) for t in successes]
+    false = [np.mean([first_trigger(t, monitor, stride=s, phase=p) is not None for p in range(s)]) for t in successes]
     failing = [(f, t) for _, f, t in runs["test"] if f is not None]
     delays, detected = [], 0.0
     for onset, t in failing:
-        hits = [first_trigger(t, monitor, s, start=onset, phase=p) for p in range(s)]
+        hits = [first_trigger(t, monitor, stride=s, start=onset, phase=p) for p in range(s)]
         delays += [h - onset for h in hits if h is not None]
         detected += np.mean([h is not None for h in hits])
     return {

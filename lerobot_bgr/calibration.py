@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from lerobot_bgr.monitor import ProgressMonitor
 from lerobot_bgr.progress import upper_bound_unchecked, validate_distribution
 
 
@@ -42,6 +43,18 @@ def min_progress_ratio(probs: Tensor, k: int, n_std: float, expected_progress_pe
         return math.inf
     ub = upper_bound_unchecked(probs[k:].double(), probs[:-k].double(), n_std)
     return float(ub.min()) / (k * expected_progress_per_step)
+
+
+def first_trigger(probs: Tensor, monitor: dict, *, stride: int = 1, start: int = 0, phase: int = 0) -> int | None:
+    """The first step ``>= start`` at which a :class:`~lerobot_bgr.monitor.ProgressMonitor` (``monitor``: its
+    keyword arguments) scoring steps ``phase, phase + stride, ...`` of a recorded rollout ``[T, B]`` triggers;
+    None if it never does. Earlier triggers are not acted on (the replay does not cut the rollout there), so
+    ``start`` = a failure's onset gives the delay with which that failure would be caught."""
+    m = ProgressMonitor(**(monitor | {"stride": stride}))
+    for t in range(phase, len(probs), stride):
+        if m.update(probs[t][None].double())[0] and t >= start:
+            return t
+    return None
 
 
 @dataclass(frozen=True)

@@ -184,3 +184,26 @@ def test_conformal_ratio_refuses_what_it_cannot_bound():
         conformal_progress_ratio([lost] * 5, target_false_trigger_rate=0.4, **args)
     cal = conformal_progress_ratio([lost] + ok, target_false_trigger_rate=0.3, **args)  # j = 2: an intact one
     assert 0 < cal.progress_ratio <= 1 and cal.target_false_trigger_rate == 0.3
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    speeds=st.lists(st.floats(0.0, 1.6), min_size=30, max_size=80),
+    stall=st.integers(0, 20),
+    stride=st.sampled_from([1, 2, 5]),
+    start=st.integers(0, 40),
+    data=st.data(),
+)
+def test_replaying_a_trace_finds_the_monitors_first_trigger_from_a_start(speeds, stall, stride, start, data):
+    """calibration.first_trigger against a monitor fed only the scored steps by hand."""
+    from lerobot_bgr.calibration import first_trigger as replay
+
+    phase = data.draw(st.integers(0, stride - 1))
+    probs = rollout(speeds, stall)
+    monitor = {"k": 10, "n_std": 2.0, "expected_progress_per_step": RATE, "progress_ratio": 0.8}
+    m = ProgressMonitor(**monitor, stride=stride)
+    want = None
+    for t in range(len(probs)):
+        if t % stride == phase and m.update(probs[t].unsqueeze(0))[0] and t >= start and want is None:
+            want = t
+    assert replay(probs, monitor, stride=stride, start=start, phase=phase) == want
