@@ -46,6 +46,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lerobot_policy_bgr.checkpoint_safety",
         "Check a checkpoint (folder or hub id) the way loading it would, and name any file that would be refused",
     ),
+    "record-rollouts": (
+        "lerobot_policy_bgr.rollouts",
+        "Record the base policy's own rollouts, failures kept, as a LeRobotDataset (for a failure-aware value head)",
+    ),
     "value-report": (
         "lerobot_policy_bgr.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from lerobot.datasets import LeRobotDataset
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE, REWARD
 from tqdm import tqdm
 
 
@@ -27,17 +27,28 @@ def video_backend() -> str:
         return "pyav"
 
 
+REWARD_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}
+
+
 def dataset_features(
-    observation_space, action_dim: int, use_videos: bool = True, action_names: list[str] | None = None
+    observation_space,
+    action_dim: int,
+    use_videos: bool = True,
+    action_names: list[str] | None = None,
+    reward: bool = False,
 ) -> dict:
     """LeRobot dataset features for an env with ``agent_pos`` / ``environment_state`` / ``pixels`` obs.
-    ``action_names`` (one per action dim) tell a reader which dim is what, e.g. where the gripper is."""
+    ``action_names`` (one per action dim) tell a reader which dim is what, e.g. where the gripper is.
+    ``reward`` adds ``next.reward`` (LeRobot's column for it: 1 on the step that succeeded), which a dataset that
+    holds failed episodes needs so a reader can tell them apart."""
     if action_names is not None and len(action_names) != action_dim:
         raise ValueError(f"{len(action_names)} action names for {action_dim}-D actions")
     feats = {
         OBS_STATE: {"dtype": "float32", "shape": observation_space["agent_pos"].shape, "names": None},
         ACTION: {"dtype": "float32", "shape": (action_dim,), "names": action_names},
     }
+    if reward:
+        feats[REWARD] = dict(REWARD_FEATURE)
     if "environment_state" in observation_space.spaces:
         feats[OBS_ENV_STATE] = {
             "dtype": "float32",
@@ -120,3 +131,26 @@ def record_demos(
     if close_env:
         env.close()
     return ds, {"kept": kept, "rejected": rejected}
+
+
+def write_episodes(
+    episodes: Iterable[list[dict]], root: Path, repo_id: str, features: dict, *, fps: int, task: str
+) -> LeRobotDataset:
+    """A finalised LeRobotDataset v3 with one episode per list of frames (as :func:`obs_to_frame` plus the action
+    and, with a reward feature, ``next.reward``): recorded rollouts of a policy, successful or not."""
+    videos = any(f["dtype"] == "video" for f in features.values())
+    ds = LeRobotDataset.create(
+        repo_id, fps=fps, features=features, root=root, use_videos=videos, video_backend=video_backend()
+    )
+    count = 0
+    for frames in episodes:
+        if not frames:
+            continue
+        for f in frames:
+            ds.add_frame(f | {"task": task})
+        ds.save_episode()
+        count += 1
+    if count == 0:
+        raise ValueError("no non-empty episode to write")
+    ds.finalize()
+    return ds

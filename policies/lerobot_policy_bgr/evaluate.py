@@ -15,9 +15,11 @@ import numpy as np
 import torch
 from gymnasium.vector.utils import concatenate, create_empty_array
 from lerobot.envs.utils import preprocess_observation
+from lerobot.utils.constants import ACTION, REWARD
 from tqdm import tqdm
 
 from lerobot_bgr.telemetry import StepRecord
+from lerobot_bgr_envs.recording import obs_to_frame
 
 
 @dataclass
@@ -74,12 +76,16 @@ def evaluate(
     desc: str = "eval",
     progress: Callable[[int], None] | None = None,
     value_traces: list | None = None,
+    episode_frames: list | None = None,
 ) -> list[EpisodeOutcome]:
     """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch).
 
     ``progress`` (called with the number of episodes just finished) replaces the progress bar, for callers that
     run several evaluations at once and show one bar for all. ``value_traces``, a list, receives each episode's
-    value distributions ``[steps, B]`` up to its end (a bgr policy with ``record_values``).
+    value distributions ``[steps, B]`` up to its end (a bgr policy with ``record_values``). ``episode_frames``, a
+    list, receives each episode's frames as a LeRobot dataset would hold them (the observation acted on, the
+    action the env was given, ``next.reward`` 1 on the step that succeeded and 0 elsewhere): the base policy's own
+    rollouts, to write with :func:`lerobot_bgr_envs.recording.write_episodes`.
 
     What BGR did is read from the policy's :class:`StepRecord` stream only (``policy.telemetry``): triggers,
     recovery steps, and the positions it judged (where each attempt ended, and the successful one).
@@ -110,6 +116,7 @@ def evaluate(
         start_env = obs["environment_state"].tolist() if "environment_state" in obs else [None] * n
         triggers: list[list[int]] = [[] for _ in range(n)]
         seen = 0  # records of this rollout already read
+        frames: list[list[dict]] = [[] for _ in range(n)]
         for _ in range(max_total):
             batch = preprocess_observation(obs)
             batch["task"] = [task] * n
@@ -131,8 +138,12 @@ def evaluate(
             live = ~done
             ended, now, failure = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
             for i in np.flatnonzero(live):  # finished envs keep their last observation (the policy is batched)
+                if episode_frames is not None:
+                    frames[i].append(obs_to_frame(obs_list[i]) | {ACTION: np.asarray(action[i], np.float32)})
                 obs_list[i], _, term, trunc, info = envs[i].step(action[i])
                 ended[i], now[i], failure[i] = term or trunc, info["is_success"], info.get("failure", False)
+                if episode_frames is not None:
+                    frames[i][-1][REWARD] = np.array([float(now[i])], np.float32)
             obs = concatenate(space, obs_list, create_empty_array(space, n))
             steps[live] += 1
             # a failure of the policy's attempt, not of the recovery motion
@@ -151,6 +162,8 @@ def evaluate(
                 break
         for env in envs:
             env.close()
+        if episode_frames is not None:
+            episode_frames.extend(frames)
         if value_traces is not None:
             trace = policy.value_trace()  # [steps, n, B]; the policy kept acting for finished envs: cut at each end
             value_traces.extend(trace[: steps[i], i].clone() for i in range(n))

@@ -1,0 +1,157 @@
+"""``lerobot-bgr record-rollouts``: the base policy's own rollouts as a LeRobotDataset, failures kept.
+
+The paper trains its value head on expert demos only, so nothing it sees looks like a failed grasp and
+``V`` can read high progress over an empty lift. A failure-aware head (``--policy.learn_from_failures=true``
+of ``bgr_value``) also learns from the base's failed attempts; this tool records them. Every rollout is kept,
+success or not, with LeRobot's ``next.reward`` column (1 on the step that succeeded), so a reader can tell
+successful episodes from failed ones. ``--merge-with`` a demo dataset writes the training set for such a head:
+the demos (marked successful at their last frame) and the rollouts, merged with LeRobot's ``merge_datasets``.
+
+Record on the ``train`` variant only: rollouts on ``test`` would show the value head the hidden perturbation
+it is meant to be evaluated on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from lerobot_bgr_envs.tasks import TASKS
+
+    parser.add_argument("--base", required=True, help="trained diffusion checkpoint (pretrained_model dir)")
+    parser.add_argument("--value", required=True, help="its bgr_value checkpoint (gives bgr its settings; unused)")
+    parser.add_argument("--env", required=True, choices=sorted(TASKS), help="env type")
+    parser.add_argument("--variant", default="train", help="env variant to roll out on (default: train)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (rollouts/, outcomes.json)")
+    parser.add_argument("--episodes", type=int, default=64, help="rollouts, one per start-state seed")
+    parser.add_argument("--seed", type=int, default=300_000, help="first start-state seed (keep it off eval seeds)")
+    parser.add_argument("--horizon", type=int, default=None, help="policy steps per rollout (default: the task's)")
+    parser.add_argument("--merge-with", type=Path, default=None, help="a demo dataset root to merge the rollouts with")
+    parser.add_argument("--batch-size", type=int, default=8)
+
+
+def run(args: argparse.Namespace) -> dict:
+    """``lerobot-bgr record-rollouts``: the parsed flags passed to :func:`record_rollouts`."""
+    return record_rollouts(
+        args.base, args.value, args.env, args.out, variant=args.variant, episodes=args.episodes, seed=args.seed,
+        horizon=args.horizon, merge_with=args.merge_with, batch_size=args.batch_size,
+    )  # fmt: skip
+
+
+def record_rollouts(
+    base: str,
+    value: str,
+    env: str,
+    out: Path,
+    *,
+    variant: str = "train",
+    episodes: int = 64,
+    seed: int = 300_000,
+    horizon: int | None = None,
+    merge_with: Path | None = None,
+    batch_size: int = 8,
+) -> dict:
+    """Roll the bare ``base`` out once per seed on ``env``'s ``variant`` and write every episode to
+    ``out / "rollouts"`` (a LeRobotDataset with ``next.reward``); with ``merge_with``, also
+    ``out / "demos_and_rollouts"`` (:func:`merge_demos_and_rollouts`). Returns (and writes to
+    ``out / "outcomes.json"``) the seeds and which succeeded."""
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from lerobot_bgr_envs.collect import quiet_datasets
+    from lerobot_bgr_envs.recording import dataset_features, write_episodes
+    from lerobot_bgr_envs.tasks import TASKS
+    from lerobot_policy_bgr.evaluate import evaluate
+    from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn, trained_obs
+
+    if episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    if (out / "rollouts").exists():
+        raise FileExistsError(f"{out / 'rollouts'} exists: choose another --out or remove it")
+    if merge_with is not None and not (merge_with / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"--merge-with {merge_with} is not a LeRobot dataset root (no meta/info.json)")
+    torch.set_num_threads(1)
+    quiet_datasets()
+    obs = trained_obs(PreTrainedConfig.from_pretrained(base))
+    with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
+        policy, pre, post = make_bgr_policy(env, variant, base, value, "base", **obs)
+    make_env = make_env_fn(env, variant, **obs)
+    probe = make_env()
+    features = dataset_features(
+        probe.observation_space, probe.action_space.shape[0], use_videos=False,
+        action_names=getattr(probe, "action_names", None), reward=True,
+    )  # fmt: skip
+    fps, task = int(probe.metadata.get("render_fps", 20)), getattr(probe, "task_description", "task")
+    probe.close()
+    frames: list = []
+    seeds = list(range(seed, seed + episodes))
+    torch.manual_seed(0)
+    outcomes = evaluate(
+        policy, pre, post, make_env, seeds, horizon=horizon or TASKS[env].horizon, batch_size=batch_size,
+        desc=f"{env}/{variant} base rollouts", episode_frames=frames,
+    )  # fmt: skip
+    write_episodes(frames, out / "rollouts", f"local/{env}_{variant}_rollouts", features, fps=fps, task=task)
+    record = {
+        "env": env, "variant": variant, "base": str(base), "seeds": seeds,
+        "success": [o.success for o in outcomes], "steps": [o.steps for o in outcomes],
+        "first_failure_step": [o.first_failure_step for o in outcomes],
+        "success_rate": sum(o.success for o in outcomes) / len(outcomes),
+    }  # fmt: skip
+    if merge_with is not None:
+        merged = merge_demos_and_rollouts(merge_with, out / "rollouts", out / "demos_and_rollouts")
+        record["merged"] = str(merged)
+    (out / "outcomes.json").write_text(json.dumps(record, indent=1))
+    print(f"{sum(record['success'])}/{len(seeds)} rollouts succeeded; wrote {out / 'rollouts'}")
+    return record
+
+
+def mark_demo_successes(demos: Path, out: Path):
+    """A copy of an expert-demo dataset with ``next.reward`` added: 1 on each episode's last frame, 0 elsewhere
+    (the recorder keeps successful demos only, each ending at its success step). LeRobot's ``add_features``."""
+    import numpy as np
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.dataset_tools import add_features
+    from lerobot.utils.constants import REWARD
+
+    from lerobot_bgr_envs.recording import REWARD_FEATURE, video_backend
+
+    ds = LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend())
+    if REWARD in ds.meta.features:
+        raise ValueError(f"{demos} already has {REWARD}: merge it as it is")
+    ends = np.asarray(ds.meta.episodes["dataset_from_index"]) + np.asarray(ds.meta.episodes["length"]) - 1
+    reward = np.zeros((ds.meta.total_frames, 1), np.float32)
+    reward[ends] = 1.0
+    return add_features(ds, {REWARD: (reward, dict(REWARD_FEATURE))}, output_dir=out, repo_id=f"local/{out.name}")
+
+
+def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
+    """``out``: the demos (successes marked, :func:`mark_demo_successes`) followed by the rollouts, one
+    LeRobotDataset (LeRobot's ``merge_datasets``; the features must agree apart from ``next.reward``)."""
+    import shutil
+
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.dataset_tools import merge_datasets
+    from lerobot.utils.constants import REWARD
+
+    from lerobot_bgr_envs.recording import video_backend
+
+    roll = LeRobotDataset(f"local/{rollouts.name}", root=rollouts, video_backend=video_backend())
+    demo_meta = LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend()).meta
+    mismatch = sorted(
+        k for k in set(roll.meta.features) | set(demo_meta.features)
+        if k != REWARD and (roll.meta.features.get(k) or {}).get("shape") != (demo_meta.features.get(k) or {}).get("shape")
+    )  # fmt: skip
+    if mismatch:
+        raise ValueError(f"the demos at {demos} and the rollouts at {rollouts} differ in features {mismatch}")
+    tmp = out.with_name(out.name + ".marked")
+    shutil.rmtree(tmp, ignore_errors=True)
+    marked = mark_demo_successes(demos, tmp) if REWARD not in demo_meta.features else None
+    source = marked or LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend())
+    merge_datasets([source, roll], output_repo_id=f"local/{out.name}", output_dir=out)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return out
