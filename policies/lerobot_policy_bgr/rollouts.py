@@ -142,10 +142,12 @@ def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
 
     roll = LeRobotDataset(f"local/{rollouts.name}", root=rollouts, video_backend=video_backend())
     demo_meta = LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend()).meta
-    mismatch = sorted(
-        k for k in set(roll.meta.features) | set(demo_meta.features)
-        if k != REWARD and (roll.meta.features.get(k) or {}).get("shape") != (demo_meta.features.get(k) or {}).get("shape")
-    )  # fmt: skip
+
+    def shape(meta, key):
+        return (meta.features.get(key) or {}).get("shape")
+
+    keys = (set(roll.meta.features) | set(demo_meta.features)) - {REWARD}
+    mismatch = sorted(k for k in keys if shape(roll.meta, k) != shape(demo_meta, k))
     if mismatch:
         raise ValueError(f"the demos at {demos} and the rollouts at {rollouts} differ in features {mismatch}")
     tmp = out.with_name(out.name + ".marked")

@@ -37,8 +37,18 @@ class BGRValueConfig(PreTrainedConfig):
             pretrained weights).
         image_feature_dim: size each camera's pooled ResNet features are projected to.
         hidden_dims: MLP widths after the concatenated features.
-        episode_length_*: demo statistics recorded from the training dataset, so the monitor's
-            ``expected_progress_per_step`` defaults to ``1 / episode_length_mean``. Filled in by training.
+        learn_from_failures: beyond the paper, whose head learns from expert demos only (so nothing it has seen
+            looks like a failed grasp). ``True`` also learns from the dataset's failed episodes, e.g. the base
+            policy's own rollouts (``lerobot-bgr record-rollouts --merge-with <demos>``): a frame of a failed
+            episode followed by at least ``failure_horizon`` steps without success is labelled progress 0 (from
+            there, it took longer than an expert's whole demo and still did not succeed); the frames nearer its
+            end are left out of the loss (all their label says is that success was more than their remaining
+            steps away). Successful episodes keep the paper's ``t / (T - 1)``. Needs ``success_key``.
+        success_key: the per-frame column that says which episodes succeeded (LeRobot's ``next.reward``: an
+            episode succeeded iff some frame's value is > 0). Read only with ``learn_from_failures``.
+        failure_horizon: steps (see ``learn_from_failures``); ``None`` means the longest successful episode.
+        episode_length_*: demo statistics recorded from the training dataset (its successful episodes), so the
+            monitor's ``expected_progress_per_step`` defaults to ``1 / episode_length_mean``. Filled in by training.
     """
 
     n_obs_steps: int = 1
@@ -63,6 +73,10 @@ class BGRValueConfig(PreTrainedConfig):
     hidden_dims: tuple[int, ...] = (256, 256)
     dropout: float = 0.1
 
+    learn_from_failures: bool = False
+    success_key: str = "next.reward"
+    failure_horizon: int | None = None
+
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-6
     optimizer_grad_clip_norm: float = 10.0
@@ -83,6 +97,8 @@ class BGRValueConfig(PreTrainedConfig):
             raise ValueError(f"num_bins must be >= 2, got {self.num_bins}")
         if self.n_obs_steps != 1:
             raise ValueError(f"bgr_value scores single observations; n_obs_steps must be 1, got {self.n_obs_steps}")
+        if self.failure_horizon is not None and self.failure_horizon < 1:
+            raise ValueError(f"failure_horizon must be >= 1 step (or None), got {self.failure_horizon}")
         if self.use_group_norm and self.pretrained_backbone_weights:
             raise ValueError("use_group_norm=True would discard the pretrained backbone's BatchNorm statistics")
 

@@ -3,6 +3,7 @@
 import statistics
 from collections import defaultdict
 
+import numpy as np
 import torch
 import torchvision
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -45,8 +46,9 @@ class CameraEncoder(nn.Module):
         return self.proj(self.pool(self.backbone(x)).flatten(1))
 
 
-def episode_tables(dataset_meta) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
-    """(first global index, length) per episode index, and the episode lengths of each task."""
+def episode_tables(dataset_meta, only: dict[int, bool] | None = None) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
+    """(first global index, length) per episode index, and the episode lengths of each task (of the episodes
+    ``only`` maps to True, where given)."""
     eps = dataset_meta.episodes
     ep_idx = [int(i) for i in eps["episode_index"]]
     size = max(ep_idx) + 1
@@ -56,7 +58,9 @@ def episode_tables(dataset_meta) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
     length[ep_idx] = torch.as_tensor([int(v) for v in eps["length"]])
     by_task: dict[str, list[int]] = defaultdict(list)
     tasks = eps["tasks"] if "tasks" in eps.column_names else [[] for _ in ep_idx]
-    for n, ts in zip(length[ep_idx].tolist(), tasks, strict=True):
+    for e, n, ts in zip(ep_idx, length[ep_idx].tolist(), tasks, strict=True):
+        if only is not None and not only[e]:
+            continue
         for t in ts or []:
             by_task[t].append(n)
     return start, length, dict(by_task)
@@ -88,6 +92,34 @@ def episode_start_states(dataset_meta, key: str = OBS_STATE) -> Tensor | None:
     return torch.tensor([rows[i] for i in firsts], dtype=torch.float32)
 
 
+def episode_successes(dataset_meta, key: str) -> dict[int, bool]:
+    """Which episodes succeeded: episode index -> whether some frame's ``key`` (e.g. ``next.reward``) is > 0, read
+    from the dataset's parquet files (only those two columns)."""
+    import pyarrow.parquet as pq
+
+    if key not in (dataset_meta.features or {}):
+        raise ValueError(
+            f"learn_from_failures needs the per-frame column {key!r} (which episodes succeeded), but the dataset "
+            f"has {sorted(dataset_meta.features or {})}. Record rollouts with `lerobot-bgr record-rollouts "
+            f"--merge-with <demos>`, or name the column with --policy.success_key"
+        )
+    eps = dataset_meta.episodes
+    files = sorted({str(dataset_meta.get_data_file_path(int(e))) for e in eps["episode_index"]})
+    out: dict[int, bool] = {}
+    for f in files:
+        path = dataset_meta.root / f
+        if not path.is_file():
+            raise FileNotFoundError(f"learn_from_failures reads {key!r} from the dataset's data, but {path} is missing")
+        table = pq.read_table(path, columns=["episode_index", key])
+        values = np.asarray(table[key].to_pylist(), dtype=np.float64).reshape(table.num_rows, -1).max(-1)
+        for e, v in zip(table["episode_index"].to_pylist(), values, strict=True):
+            out[int(e)] = out.get(int(e), False) or bool(v > 0)
+    missing = sorted({int(e) for e in eps["episode_index"]} - set(out))
+    if missing:
+        raise ValueError(f"episodes {missing[:10]} have no {key!r} rows in the dataset's data files")
+    return out
+
+
 class BGRValuePolicy(PreTrainedPolicy):
     """Value head ``V_phi`` of Bellman-Guided Retrials (BGR).
 
@@ -117,6 +149,8 @@ class BGRValuePolicy(PreTrainedPolicy):
         # Episode tables for progress targets: training-time only, rebuilt from the dataset, never saved.
         self.register_buffer("_episode_start", torch.zeros(0, dtype=torch.long), persistent=False)
         self.register_buffer("_episode_length", torch.zeros(0, dtype=torch.long), persistent=False)
+        self.register_buffer("_episode_success", torch.zeros(0, dtype=torch.bool), persistent=False)
+        self.failure_horizon: int | None = None  # the resolved config.failure_horizon, with learn_from_failures
         if dataset_meta is not None:
             self.set_dataset_meta(dataset_meta)
 
@@ -131,21 +165,44 @@ class BGRValuePolicy(PreTrainedPolicy):
     def set_dataset_meta(self, dataset_meta) -> None:
         """Read episode boundaries (for targets) and record demo-length statistics in the config."""
         start, length, by_task = episode_tables(dataset_meta)
+        success = torch.zeros_like(start, dtype=torch.bool)
+        order = [int(e) for e in dataset_meta.episodes["episode_index"]]  # the episodes' order in the metadata
+        if self.config.learn_from_failures:
+            won = episode_successes(dataset_meta, self.config.success_key)
+            success[order] = torch.tensor([won[e] for e in order])
+            by_task = episode_tables(dataset_meta, only=won)[2]
+            if success[order].all():
+                raise ValueError(
+                    f"learn_from_failures: every episode of the dataset succeeded ({self.config.success_key!r} > 0 "
+                    "in each), so there is no failure to learn from; add failed rollouts (`lerobot-bgr "
+                    "record-rollouts --merge-with <demos>`) or set --policy.learn_from_failures=false"
+                )
+        else:
+            success[order] = True  # the paper: every episode is an expert demo
         self._episode_start = start.to(self._episode_start.device)
         self._episode_length = length.to(self._episode_length.device)
-        lengths = length[start >= 0].tolist()
+        self._episode_success = success.to(self._episode_start.device)
+        lengths = length[(start >= 0) & success].tolist()
         if not lengths:
-            raise ValueError("the dataset has no episodes to learn progress from")
+            raise ValueError("the dataset has no successful episodes to learn progress from")
+        self.failure_horizon = self.config.failure_horizon or max(lengths)
         self.config.episode_length_mean = float(statistics.fmean(lengths))
         self.config.episode_length_median = float(statistics.median(lengths))
         self.config.episode_length_by_task = {t: float(statistics.fmean(v)) for t, v in sorted(by_task.items())}
+        keep = success[order]  # start means over successful episodes (the rows follow the metadata's order)
         for key, field_name in ((OBS_STATE, "start_state_mean"), (ACTION, "start_action_mean")):
             starts = episode_start_states(dataset_meta, key)
-            setattr(self.config, field_name, None if starts is None else [float(x) for x in starts.mean(0)])
+            setattr(self.config, field_name, None if starts is None else [float(x) for x in starts[keep].mean(0)])
         names = (dataset_meta.features or {}).get(ACTION, {}).get("names")
         if isinstance(names, dict):  # {"motors": [...]} in some LeRobot datasets
             names = next(iter(names.values()), None)
         self.config.action_names = [str(n) for n in names] if isinstance(names, list) else None
+
+    @property
+    def episode_succeeded(self) -> Tensor:
+        """``[episodes]`` bool: which of the training dataset's episodes count as successes (all, unless
+        ``learn_from_failures`` read them off ``success_key``)."""
+        return self._episode_success[self._episode_start >= 0].clone()
 
     # ----------------------------------------------------------------------------------------------- inputs
     def _check_keys(self, batch: dict[str, Tensor]) -> None:
@@ -202,26 +259,43 @@ class BGRValuePolicy(PreTrainedPolicy):
             raise ValueError("frame indices fall outside their episodes: dataset metadata and batch disagree")
         return t.float() / (length - 1).clamp_min(1).float()
 
+    def progress_labels(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """``(progress, weight)`` per frame: :meth:`progress_targets` with weight 1 in successful episodes; in a
+        failed one (``learn_from_failures``), progress 0 with weight 1 where at least ``failure_horizon`` steps
+        without success follow the frame, weight 0 (left out) nearer the end."""
+        progress = self.progress_targets(batch)
+        idx = batch["index"].long().flatten().to(self._episode_start.device)
+        ep = batch["episode_index"].long().flatten().to(self._episode_start.device)
+        won = self._episode_success[ep]
+        steps_left = self._episode_length[ep] - (idx - self._episode_start[ep])  # actions from this frame on
+        weight = torch.where(won | (steps_left >= (self.failure_horizon or 0)), 1.0, 0.0)
+        return torch.where(won, progress, torch.zeros_like(progress)), weight
+
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         logits = self._logits(batch)
-        progress = self.progress_targets(batch).to(logits.device)
+        progress, weight = (x.to(logits.device) for x in self.progress_labels(batch))
         num_bins = self.config.num_bins
         if self.config.soft_targets:
             target = soft_bin_targets(progress, num_bins).to(logits.dtype)
         else:
             target = nn.functional.one_hot(progress_to_bin(progress, num_bins), num_bins).to(logits.dtype)
         logp = torch.log_softmax(logits, dim=-1)
-        per_item = -(target * logp).sum(-1)
+        per_item = -(target * logp).sum(-1) * weight
         with torch.no_grad():
             p = logp.exp()
             mean = p @ bin_centers(num_bins, p.dtype, p.device)
+            used = weight.sum().clamp_min(1)
             info = {
-                "mae_progress": (mean - progress).abs().mean().item(),
-                "bin_acc": (p.argmax(-1) == progress_to_bin(progress, num_bins)).float().mean().item(),
+                "mae_progress": ((mean - progress).abs() * weight).sum().item() / used.item(),
+                "bin_acc": ((p.argmax(-1) == progress_to_bin(progress, num_bins)) * weight).sum().item() / used.item(),
             }
+            if self.config.learn_from_failures:
+                info["failure_frames"] = (
+                    (weight * ~self._episode_success[batch["episode_index"].long().flatten()]).mean().item()
+                )
         if reduction == "none":
             return per_item, info
-        return per_item.mean(), info
+        return per_item.sum() / used, info
 
     # ---------------------------------------------------------------------------------- policy interface
     def get_optim_params(self) -> dict:
