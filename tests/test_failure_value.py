@@ -222,3 +222,38 @@ def pd_concat(root: Path):
     import pandas as pd
 
     return pd.concat([pq.read_table(f).to_pandas() for f in sorted((root / "data").rglob("*.parquet"))])
+
+
+def test_failure_value_benchmark_scores_heads_on_the_same_rollouts():
+    """benchmarks/failure_value.py on synthetic traces: a head whose value drops at the failure catches it sooner
+    (paired against one that reads progress over it), and a success with a dip counts as a false trigger."""
+    import importlib.util
+
+    from conftest import gaussian_bins
+
+    spec = importlib.util.spec_from_file_location(
+        "fv", Path(__file__).resolve().parents[1] / "benchmarks" / "failure_value.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rate = 0.01
+    steady = gaussian_bins([min(1.0, rate * t) for t in range(100)], std_bins=1.0).double()
+    dip = gaussian_bins([rate * t if not 40 <= t < 60 else 0.1 for t in range(100)], std_bins=1.0).double()
+    onset, n = 40, 120
+    hopeful = gaussian_bins([rate * min(t, 60) * 0.99 + 0.2 * (t >= 60) for t in range(n)], std_bins=1.0).double()
+    knowing = gaussian_bins([rate * t if t < onset + 3 else 0.02 for t in range(n)], std_bins=1.0).double()
+    train_out = {"success": [True, True, False]}
+    test_out = {"first_failure_step": [onset, None]}
+    monitor = {"expected_progress_per_step": rate, "k": 10, "n_std": 2.0, "num_bins": 50}
+    rows = [
+        mod.score(([steady, dip, steady], train_out), ([trace, steady], test_out), monitor)
+        for trace in (hopeful, knowing)
+    ]
+    for r in rows:
+        assert r["train_successes"] == 2 and r["false_trigger_rate"] == 0.5 and r["test_failing"] == 1
+    paper, aware = rows
+    assert aware["detected"] == 1 and aware["delays"][0] <= 5
+    assert paper["delays"][0] is None or paper["delays"][0] > aware["delays"][0] + 5
+    assert aware["value_after_failure"] < 0.1 < paper["value_after_failure"]
+    pair = mod.paired(paper["delays"], aware["delays"], horizon=n)
+    assert (pair["sooner"], pair["later"], pair["ties"]) == (1, 0, 0)

@@ -1,0 +1,153 @@
+"""Does a failure-aware value head (``--policy.learn_from_failures``) catch failures sooner, sparing successes?
+
+    lerobot-bgr record-rollouts --env bgr_caddy --variant train --seed 5000 --episodes 32 --out <dir>/train ...
+    lerobot-bgr record-rollouts --env bgr_caddy --variant test --seed 5000 --episodes 32 --out <dir>/test ...
+    OMP_NUM_THREADS=1 python benchmarks/failure_value.py --env bgr_caddy --train <dir>/train --test <dir>/test \\
+        --values paper=<bgr_value ckpt> aware=<failure-aware ckpt> --out benchmarks/results/failure_value
+
+Every head scores the *same* recorded base rollouts (held-out start states, never in any head's training set), and
+the bgr monitor of the task (k, n_std, progress_ratio 1) is replayed on each head's value trace:
+
+* false triggers: the share of the base's successful ``train`` rollouts with a trigger before their success (an
+  attempt that was going to succeed, cut);
+* detection on ``test``: of the rollouts whose attempt the env flags as failing (``first_failure_step``), the share
+  caught before the episode ends, and the steps from the flagged onset to the trigger; paired per rollout against the
+  first head (sign test on who catches it sooner, a miss counting as the slowest);
+* the value read after the failure: mean expected progress over each failing rollout's frames from its onset on.
+
+Each head runs with its own demo rate (``expected_progress_per_step`` = 1 / its mean successful-episode length) and,
+in a second row, with the first head's rate, so a change of rate (a head that also learned from the base's slower
+successes counts a slower pace) is told apart from a change of the values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_bgr.calibration import first_trigger
+from lerobot_bgr.progress import bin_centers
+from lerobot_policy_bgr.benchmark_presets import TASKS
+from lerobot_policy_bgr.benchmark_stats import sign_test
+from lerobot_policy_bgr.value_report import load_value_head, predict_episodes
+
+
+def load_rollouts(folder: Path) -> tuple[object, dict]:
+    """The rollouts dataset ``record-rollouts`` wrote and its outcomes (episode ``i`` is seed ``seeds[i]``)."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_bgr_envs.recording import video_backend
+
+    outcomes = json.loads((folder / "outcomes.json").read_text())
+    ds = LeRobotDataset(f"local/{folder.name}", root=folder / "rollouts", video_backend=video_backend())
+    if ds.meta.total_episodes != len(outcomes["seeds"]):
+        raise ValueError(f"{folder}: {ds.meta.total_episodes} episodes for {len(outcomes['seeds'])} seeds")
+    return ds, outcomes
+
+
+def traces(value: Path, ds) -> tuple[list[torch.Tensor], float]:
+    """``[T, B]`` value distributions of each episode (in episode order) and the head's own demo rate."""
+    policy, pre = load_value_head(value)
+    with torch.no_grad():
+        eps = predict_episodes(policy, pre, ds)
+    return [eps[i].probs for i in sorted(eps)], policy.config.expected_progress_per_step
+
+
+def score(train: tuple[list, dict], test: tuple[list, dict], monitor: dict) -> dict:
+    """False triggers on train successes, detection on flagged test failures, value after the failure."""
+    (tr, tr_out), (te, te_out) = train, test
+    successes = [t for t, ok in zip(tr, tr_out["success"], strict=True) if ok]
+    false = [first_trigger(t, monitor) is not None for t in successes]
+    centers = bin_centers(te[0].shape[-1], torch.float64)
+    delays, after = [], []
+    for t, onset in zip(te, te_out["first_failure_step"], strict=True):
+        if onset is None:
+            continue
+        hit = first_trigger(t, monitor, start=onset)
+        delays.append(None if hit is None else hit - onset)
+        after.append(float((t[onset:] @ centers).mean()))
+    found = [d for d in delays if d is not None]
+    return {
+        "train_successes": len(successes),
+        "false_trigger_rate": float(np.mean(false)) if false else None,
+        "test_failing": len(delays),
+        "detected": len(found),
+        "delay_mean": float(np.mean(found)) if found else None,
+        "delay_median": float(np.median(found)) if found else None,
+        "value_after_failure": float(np.mean(after)) if after else None,
+        "delays": delays,
+    }
+
+
+def paired(a: list, b: list, horizon: int) -> dict:
+    """Per failing rollout, who catches it sooner (a miss counts as ``horizon``)."""
+    da = [horizon if d is None else d for d in a]
+    db = [horizon if d is None else d for d in b]
+    wins = sum(y < x for x, y in zip(da, db, strict=True))
+    losses = sum(y > x for x, y in zip(da, db, strict=True))
+    return {"sooner": wins, "later": losses, "ties": len(da) - wins - losses, "p_sign": sign_test(wins, losses)}
+
+
+def task_k(env: str) -> int:
+    """The look-back bgr uses on ``env``: its geometry's ``k``, else BGRConfig's default."""
+    from lerobot_bgr_envs.entry_points import load_object
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+
+    default = next(f.default for f in dataclasses.fields(BGRConfig) if f.name == "k")
+    return int(load_object(TASKS[env].geometry).get("k", default))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="bgr_caddy", choices=sorted(TASKS))
+    ap.add_argument("--train", type=Path, required=True, help="record-rollouts output on the train variant")
+    ap.add_argument("--test", type=Path, required=True, help="record-rollouts output on the test variant")
+    ap.add_argument("--values", nargs="+", required=True, help="name=bgr_value checkpoint; the first is the reference")
+    ap.add_argument("--k", type=int, default=None, help="monitor look-back (default: the task's bgr setting)")
+    ap.add_argument("--n-std", type=float, default=2.0)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.time()
+    k = args.k or task_k(args.env)
+    heads = dict(v.split("=", 1) for v in args.values)
+    data = {split: load_rollouts(folder) for split, folder in (("train", args.train), ("test", args.test))}
+    rows, ref = [], None
+    for name, path in heads.items():
+        tr, rate = traces(Path(path), data["train"][0])
+        te, _ = traces(Path(path), data["test"][0])
+        ref = ref or (name, rate)
+        for rate_of, r in ((name, rate), (ref[0], ref[1])) if name != ref[0] else ((name, rate),):
+            monitor = {"expected_progress_per_step": r, "k": k, "n_std": args.n_std, "num_bins": tr[0].shape[-1]}
+            row = {"value": name, "rate_of": rate_of, "expected_progress_per_step": r}
+            rows.append(row | score((tr, data["train"][1]), (te, data["test"][1]), monitor))
+    horizon = TASKS[args.env].horizon
+    for row in rows:
+        row["vs_first"] = paired(rows[0]["delays"], row["delays"], horizon)
+    took = time.time() - t0
+    print(f"{args.env}: k={k}, n_std={args.n_std}, {data['train'][0].meta.total_episodes} train / "
+          f"{data['test'][0].meta.total_episodes} test rollouts ({took:.0f} s)")  # fmt: skip
+    print("| value head | rate of | false triggers on train successes | failing test attempts caught | delay mean "
+          "| delay median | V after the failure | sooner / later than the first (p) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        v = r["vs_first"]
+        mean, median = (float("nan") if r[key] is None else r[key] for key in ("delay_mean", "delay_median"))
+        print(f"| {r['value']} | {r['rate_of']} | {r['false_trigger_rate']:.2f} ({r['train_successes']}) | "
+              f"{r['detected']}/{r['test_failing']} | {mean:.1f} | {median:.1f} | {r['value_after_failure']:.2f} | "
+              f"{v['sooner']} / {v['later']} (p = {v['p_sign']:.3f}) |")  # fmt: skip
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        out = {"env": args.env, "k": k, "n_std": args.n_std, "values": heads, "train": str(args.train),
+               "test": str(args.test), "seconds": took, "rows": rows}  # fmt: skip
+        (args.out / f"{args.env}.json").write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
