@@ -10,7 +10,8 @@ with an exact sign test on those, recoveries and policy time per episode.
         --out benchmarks/results/ablation/candidate_steps_objectlift_test.json
 
 A variant is ``name=method`` or ``name=method:field=value;field=value`` (``skew.points=heading`` for a nested
-field; values are parsed as JSON where they can be, else kept as text). ``--bench`` is a ``lerobot-bgr
+field; values are parsed as JSON where they can be, else kept as text; ``value_policy_path=<dir>`` runs the variant
+with another value head on the same base). ``--bench`` is a ``lerobot-bgr
 benchmark`` output directory (or one with its ``models/`` layout); the calibrated ratio is read from its
 ``results.json``, or from ``--calibration``.
 """
@@ -93,8 +94,16 @@ def main() -> None:
         ratio = bench.get("calibration", {}).get(args.env, {}).get(str(model), {}).get("progress_ratio")
         for i, (_, method, over) in enumerate(variants):
             over = ({"progress_ratio": ratio} if method.startswith("bgr") and ratio is not None else {}) | over
+            base, value = ckpts
+            if "value_policy_path" in over:  # another value head on the same base (e.g. a failure-aware one)
+                over = dict(over)
+                value = Path(over.pop("value_policy_path"))
+                if not value.is_dir():
+                    raise SystemExit(f"variant {variants[i][0]!r}: value_policy_path {value} is not a directory")
             for part, chunk in enumerate((seeds[:half], seeds[half:])):
-                job = EvalJob(args.env, args.variant, method, model, *ckpts, preset, chunk, horizon, over, 2 * i + part)
+                job = EvalJob(
+                    args.env, args.variant, method, model, base, value, preset, chunk, horizon, over, 2 * i + part
+                )
                 jobs.append(job)
     log_line(f"{args.env}/{args.variant}: {', '.join(v[0] for v in variants)} on start states {seeds[0]}..{seeds[-1]}")
     t0 = time.time()

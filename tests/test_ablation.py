@@ -41,10 +41,14 @@ def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
     bench = tmp_path / "bench"  # a benchmark's models/ layout, without its evaluation
     train_models(PRESETS["smoke"], "bgr_point", collect_demos(PRESETS["smoke"], "bgr_point", bench / "data"), bench)
     out = tmp_path / "ablation.json"
+    from lerobot_policy_bgr.benchmark import trained_checkpoints
+
+    value = trained_checkpoints(bench, "bgr_point", 0)[1]  # the same head named as another variant's value head
     cmd = [sys.executable, str(ROOT / "benchmarks" / "ablation.py"), "--bench", str(bench), "--preset", "smoke",
            "--env", "bgr_point",
            "--variant", "test", "--episodes", "3", "--workers", "1", "--out", str(out),
-           "--variants", "plain=interval:interval_steps=400", "often=interval:interval_steps=5"]  # fmt: skip
+           "--variants", "plain=interval:interval_steps=400", "often=interval:interval_steps=5",
+           f"often_v=interval:interval_steps=5;value_policy_path={value}"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
@@ -56,3 +60,8 @@ def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
     pair = res["often"]["vs_plain"]
     assert len(pair["only_a"]) + len(pair["only_b"]) + pair["both"] + pair["neither"] == 3
     assert "| often |" in proc.stdout
+    assert report["variants"]["often_v"]["overrides"] == {"interval_steps": 5, "value_policy_path": str(value)}
+    assert report["episodes"]["often_v"] == report["episodes"]["often"]  # the named head ran, and it is the same head
+    bad = [*cmd[:-1], f"often_v=interval:value_policy_path={tmp_path / 'nowhere'}"]
+    proc = subprocess.run(bad, capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode != 0 and "is not a directory" in proc.stderr
