@@ -74,8 +74,8 @@ def episode_batch(ds, episode: int) -> dict:
 
 def test_failed_frames_are_labelled_zero_where_an_experts_whole_demo_still_followed(dataset):
     policy = head(dataset, learn_from_failures=True)
-    horizon = max(SUCCESS_LENGTHS)
-    assert policy.failure_horizon == horizon
+    horizon = round(np.mean(SUCCESS_LENGTHS))  # T: the mean successful episode, the monitor's scale
+    assert policy.failure_horizon == horizon == 25
     for e, n in enumerate(SUCCESS_LENGTHS):  # the paper's labels, all used
         progress, weight = policy.progress_labels(episode_batch(dataset, e))
         torch.testing.assert_close(progress, torch.arange(n) / (n - 1))
@@ -83,7 +83,7 @@ def test_failed_frames_are_labelled_zero_where_an_experts_whole_demo_still_follo
     for e, n in enumerate(FAILURE_LENGTHS, start=len(SUCCESS_LENGTHS)):
         progress, weight = policy.progress_labels(episode_batch(dataset, e))
         assert progress.tolist() == [0.0] * n
-        # frame t is followed by n - t actions without success: labelled where that is >= the longest success
+        # frame t is followed by n - t actions without success: labelled where that is >= T
         assert weight.tolist() == [1.0 if n - t >= horizon else 0.0 for t in range(n)]
     # the monitor's rate and the recovery's home come from the successful episodes only
     assert policy.config.episode_length_mean == pytest.approx(np.mean(SUCCESS_LENGTHS))

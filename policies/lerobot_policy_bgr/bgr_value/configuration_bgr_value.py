@@ -40,13 +40,15 @@ class BGRValueConfig(PreTrainedConfig):
         learn_from_failures: beyond the paper, whose head learns from expert demos only (so nothing it has seen
             looks like a failed grasp). ``True`` also learns from the dataset's failed episodes, e.g. the base
             policy's own rollouts (``lerobot-bgr record-rollouts --merge-with <demos>``): a frame of a failed
-            episode followed by at least ``failure_horizon`` steps without success is labelled progress 0 (from
-            there, it took longer than an expert's whole demo and still did not succeed); the frames nearer its
-            end are left out of the loss (all their label says is that success was more than their remaining
-            steps away). Successful episodes keep the paper's ``t / (T - 1)``. Needs ``success_key``.
+            episode followed by at least ``failure_horizon`` steps without success is labelled progress 0 (progress
+            is ``1 - steps-to-go / T`` on the monitor's scale, ``T`` the mean successful episode, and from there
+            success was more than ``T`` steps away); the frames nearer its end are left out of the loss (all
+            their label says is that success was more than their remaining steps away). Successful episodes keep
+            the paper's ``t / (T - 1)``. Needs ``success_key``.
         success_key: the per-frame column that says which episodes succeeded (LeRobot's ``next.reward``: an
             episode succeeded iff some frame's value is > 0). Read only with ``learn_from_failures``.
-        failure_horizon: steps (see ``learn_from_failures``); ``None`` means the longest successful episode.
+        failure_horizon: steps (see ``learn_from_failures``); ``None`` means ``T``, the mean length of the
+            dataset's successful episodes (the ``episode_length_mean`` the monitor's rate comes from).
         episode_length_*: demo statistics recorded from the training dataset (its successful episodes), so the
             monitor's ``expected_progress_per_step`` defaults to ``1 / episode_length_mean``. Filled in by training.
     """

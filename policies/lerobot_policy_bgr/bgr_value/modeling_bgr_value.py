@@ -185,7 +185,8 @@ class BGRValuePolicy(PreTrainedPolicy):
         lengths = length[(start >= 0) & success].tolist()
         if not lengths:
             raise ValueError("the dataset has no successful episodes to learn progress from")
-        self.failure_horizon = self.config.failure_horizon or max(lengths)
+        # on the monitor's scale (rate 1 / mean length) success more than a mean episode away is progress <= 0
+        self.failure_horizon = self.config.failure_horizon or round(statistics.fmean(lengths))
         self.config.episode_length_mean = float(statistics.fmean(lengths))
         self.config.episode_length_median = float(statistics.median(lengths))
         self.config.episode_length_by_task = {t: float(statistics.fmean(v)) for t, v in sorted(by_task.items())}
