@@ -103,6 +103,33 @@ def task_k(env: str) -> int:
     return int(load_object(TASKS[env].geometry).get("k", default))
 
 
+def plot(rows: list[dict], path: Path) -> Path:
+    """False-trigger rate (x) against the share of failing test attempts caught (y), one line per head over its
+    monitor settings (own rate): a head whose line lies up and to the left spares more and catches more."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    for name in dict.fromkeys(r["value"] for r in rows):
+        own = sorted(
+            (r for r in rows if r["value"] == name and r["rate_of"] == name), key=lambda r: r["false_trigger_rate"]
+        )
+        xs = [r["false_trigger_rate"] for r in own]
+        ys = [r["detected"] / max(r["test_failing"], 1) for r in own]
+        ax.plot(xs, ys, "o-", label=name)
+        for r, x, y in zip(own, xs, ys, strict=True):
+            ax.annotate(f"{r['n_std']:g}σ×{r['progress_ratio']:g}", (x, y), fontsize=6, alpha=0.7)
+    ax.set_xlabel("false triggers: share of successful train rollouts cut")
+    ax.set_ylabel("failing test attempts caught")
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="bgr_caddy", choices=sorted(TASKS))
@@ -110,7 +137,8 @@ def main() -> None:
     ap.add_argument("--test", type=Path, required=True, help="record-rollouts output on the test variant")
     ap.add_argument("--values", nargs="+", required=True, help="name=bgr_value checkpoint; the first is the reference")
     ap.add_argument("--k", type=int, default=None, help="monitor look-back (default: the task's bgr setting)")
-    ap.add_argument("--n-std", type=float, default=2.0)
+    ap.add_argument("--n-std", type=float, nargs="+", default=[2.0], help="upper-bound widths to replay (paper: 2)")
+    ap.add_argument("--progress-ratios", type=float, nargs="+", default=[1.0], help="threshold scales (paper: 1)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -118,35 +146,46 @@ def main() -> None:
     k = args.k or task_k(args.env)
     heads = dict(v.split("=", 1) for v in args.values)
     data = {split: load_rollouts(folder) for split, folder in (("train", args.train), ("test", args.test))}
-    rows, ref = [], None
+    scored, ref = {}, None
     for name, path in heads.items():
         tr, rate = traces(Path(path), data["train"][0])
         te, _ = traces(Path(path), data["test"][0])
+        scored[name] = (tr, te, rate)
         ref = ref or (name, rate)
-        for rate_of, r in ((name, rate), (ref[0], ref[1])) if name != ref[0] else ((name, rate),):
-            monitor = {"expected_progress_per_step": r, "k": k, "n_std": args.n_std, "num_bins": tr[0].shape[-1]}
-            row = {"value": name, "rate_of": rate_of, "expected_progress_per_step": r}
-            rows.append(row | score((tr, data["train"][1]), (te, data["test"][1]), monitor))
-    horizon = TASKS[args.env].horizon
-    for row in rows:
-        row["vs_first"] = paired(rows[0]["delays"], row["delays"], horizon)
+    rows = []
+    for n_std in args.n_std:
+        for ratio in args.progress_ratios:
+            setting = []
+            for name, (tr, te, rate) in scored.items():
+                for rate_of, r in ((name, rate), ref) if name != ref[0] else ((name, rate),):
+                    monitor = {"expected_progress_per_step": r, "k": k, "n_std": n_std, "progress_ratio": ratio,
+                               "num_bins": tr[0].shape[-1]}  # fmt: skip
+                    row = {"value": name, "rate_of": rate_of, "expected_progress_per_step": r, "n_std": n_std,
+                           "progress_ratio": ratio}  # fmt: skip
+                    setting.append(row | score((tr, data["train"][1]), (te, data["test"][1]), monitor))
+            for row in setting:  # paired with the first head at the same setting
+                row["vs_first"] = paired(setting[0]["delays"], row["delays"], TASKS[args.env].horizon)
+            rows += setting
     took = time.time() - t0
-    print(f"{args.env}: k={k}, n_std={args.n_std}, {data['train'][0].meta.total_episodes} train / "
+    print(f"{args.env}: k={k}, {data['train'][0].meta.total_episodes} train / "
           f"{data['test'][0].meta.total_episodes} test rollouts ({took:.0f} s)")  # fmt: skip
-    print("| value head | rate of | false triggers on train successes | failing test attempts caught | delay mean "
-          "| delay median | V after the failure | sooner / later than the first (p) |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|")
+    print("| value head | rate of | n_std | progress_ratio | false triggers on train successes | failing test attempts "
+          "caught | delay mean | delay median | V after the failure | sooner / later than the first (p) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         v = r["vs_first"]
         mean, median = (float("nan") if r[key] is None else r[key] for key in ("delay_mean", "delay_median"))
-        print(f"| {r['value']} | {r['rate_of']} | {r['false_trigger_rate']:.2f} ({r['train_successes']}) | "
-              f"{r['detected']}/{r['test_failing']} | {mean:.1f} | {median:.1f} | {r['value_after_failure']:.2f} | "
+        print(f"| {r['value']} | {r['rate_of']} | {r['n_std']:g} | {r['progress_ratio']:g} | "
+              f"{r['false_trigger_rate']:.2f} ({r['train_successes']}) | {r['detected']}/{r['test_failing']} | "
+              f"{mean:.1f} | {median:.1f} | {r['value_after_failure']:.2f} | "
               f"{v['sooner']} / {v['later']} (p = {v['p_sign']:.3f}) |")  # fmt: skip
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        out = {"env": args.env, "k": k, "n_std": args.n_std, "values": heads, "train": str(args.train),
-               "test": str(args.test), "seconds": took, "rows": rows}  # fmt: skip
+        out = {"env": args.env, "k": k, "values": heads, "train": str(args.train), "test": str(args.test),
+               "seconds": took, "rows": rows}  # fmt: skip
         (args.out / f"{args.env}.json").write_text(json.dumps(out, indent=1))
+        if len(args.n_std) * len(args.progress_ratios) > 1:
+            print(f"wrote {plot(rows, args.out / f'{args.env}_tradeoff.png')}")
 
 
 if __name__ == "__main__":

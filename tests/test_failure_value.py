@@ -224,7 +224,7 @@ def pd_concat(root: Path):
     return pd.concat([pq.read_table(f).to_pandas() for f in sorted((root / "data").rglob("*.parquet"))])
 
 
-def test_failure_value_benchmark_scores_heads_on_the_same_rollouts():
+def test_failure_value_benchmark_scores_heads_on_the_same_rollouts(tmp_path):
     """benchmarks/failure_value.py on synthetic traces: a head whose value drops at the failure catches it sooner
     (paired against one that reads progress over it), and a success with a dip counts as a false trigger."""
     import importlib.util
@@ -257,3 +257,9 @@ def test_failure_value_benchmark_scores_heads_on_the_same_rollouts():
     assert aware["value_after_failure"] < 0.1 < paper["value_after_failure"]
     pair = mod.paired(paper["delays"], aware["delays"], horizon=n)
     assert (pair["sooner"], pair["later"], pair["ties"]) == (1, 0, 0)
+    rows = [
+        r | {"value": name, "rate_of": name, "n_std": 2.0, "progress_ratio": 1.0}
+        for name, r in (("paper", paper), ("aware", aware))
+    ]
+    png = mod.plot(rows, tmp_path / "tradeoff.png")
+    assert png.stat().st_size > 1000
