@@ -103,6 +103,18 @@ def task_k(env: str) -> int:
     return int(load_object(TASKS[env].geometry).get("k", default))
 
 
+def save_traces(path: Path, train: tuple[list, dict], test: tuple[list, dict], rate: float, k: int) -> None:
+    """One head's traces as ``benchmarks/value_stride_delay.py --out`` saves them: per variant (success, flagged
+    onset, ``[T, B]`` trace), and the monitor's settings."""
+    runs = {
+        split: [(ok, onset, t) for t, ok, onset in zip(tr, out["success"], out["first_failure_step"], strict=True)]
+        for split, (tr, out) in (("train", train), ("test", test))
+    }
+    monitor = {"expected_progress_per_step": rate, "k": k, "n_std": 2.0, "num_bins": train[0][0].shape[-1]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"runs": runs, "monitor": monitor}, path)
+
+
 def plot(rows: list[dict], path: Path) -> Path:
     """False-trigger rate (x) against the share of failing test attempts caught (y), one line per head over its
     monitor settings (own rate): a head whose line lies up and to the left spares more and catches more."""
@@ -140,6 +152,10 @@ def main() -> None:
     ap.add_argument("--n-std", type=float, nargs="+", default=[2.0], help="upper-bound widths to replay (paper: 2)")
     ap.add_argument("--progress-ratios", type=float, nargs="+", default=[1.0], help="threshold scales (paper: 1)")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument(
+        "--save-traces", type=Path, default=None,
+        help="write each head's traces as <name>_traces.pt in value_stride_delay.py's format (for monitor_replay.py)",
+    )  # fmt: skip
     args = ap.parse_args()
     torch.set_num_threads(1)
     t0 = time.time()
@@ -152,6 +168,8 @@ def main() -> None:
         te, _ = traces(Path(path), data["test"][0])
         scored[name] = (tr, te, rate)
         ref = ref or (name, rate)
+        if args.save_traces is not None:
+            save_traces(args.save_traces / f"{name}_traces.pt", (tr, data["train"][1]), (te, data["test"][1]), rate, k)
     rows = []
     for n_std in args.n_std:
         for ratio in args.progress_ratios:

@@ -242,8 +242,8 @@ def test_failure_value_benchmark_scores_heads_on_the_same_rollouts(tmp_path):
     onset, n = 40, 120
     hopeful = gaussian_bins([rate * min(t, 60) * 0.99 + 0.2 * (t >= 60) for t in range(n)], std_bins=1.0).double()
     knowing = gaussian_bins([rate * t if t < onset + 3 else 0.02 for t in range(n)], std_bins=1.0).double()
-    train_out = {"success": [True, True, False]}
-    test_out = {"first_failure_step": [onset, None]}
+    train_out = {"success": [True, True, False], "first_failure_step": [None, None, None]}
+    test_out = {"success": [False, True], "first_failure_step": [onset, None]}
     monitor = {"expected_progress_per_step": rate, "k": 10, "n_std": 2.0, "num_bins": 50}
     rows = [
         mod.score(([steady, dip, steady], train_out), ([trace, steady], test_out), monitor)
@@ -263,3 +263,10 @@ def test_failure_value_benchmark_scores_heads_on_the_same_rollouts(tmp_path):
     ]
     png = mod.plot(rows, tmp_path / "tradeoff.png")
     assert png.stat().st_size > 1000
+    mod.save_traces(
+        tmp_path / "aware_traces.pt", ([steady, dip, steady], train_out), ([knowing, steady], test_out), rate, 10
+    )
+    saved = torch.load(tmp_path / "aware_traces.pt")  # the format benchmarks/monitor_replay.py reads
+    assert [(ok, onset) for ok, onset, _ in saved["runs"]["train"]] == [(True, None), (True, None), (False, None)]
+    assert saved["runs"]["test"][0][:2] == (False, onset) and torch.equal(saved["runs"]["test"][0][2], knowing)
+    assert saved["monitor"] == {"expected_progress_per_step": rate, "k": 10, "n_std": 2.0, "num_bins": 50}
