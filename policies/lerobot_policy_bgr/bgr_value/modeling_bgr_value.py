@@ -164,13 +164,12 @@ class BGRValuePolicy(PreTrainedPolicy):
 
     def set_dataset_meta(self, dataset_meta) -> None:
         """Read episode boundaries (for targets) and record demo-length statistics in the config."""
-        start, length, by_task = episode_tables(dataset_meta)
-        success = torch.zeros_like(start, dtype=torch.bool)
         order = [int(e) for e in dataset_meta.episodes["episode_index"]]  # the episodes' order in the metadata
-        if self.config.learn_from_failures:
-            won = episode_successes(dataset_meta, self.config.success_key)
+        won = episode_successes(dataset_meta, self.config.success_key) if self.config.learn_from_failures else None
+        start, length, by_task = episode_tables(dataset_meta, only=won)
+        success = torch.zeros_like(start, dtype=torch.bool)
+        if won is not None:
             success[order] = torch.tensor([won[e] for e in order])
-            by_task = episode_tables(dataset_meta, only=won)[2]
             if success[order].all():
                 raise ValueError(
                     f"learn_from_failures: every episode of the dataset succeeded ({self.config.success_key!r} > 0 "
