@@ -141,7 +141,8 @@ def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
     from lerobot_bgr_envs.recording import video_backend
 
     roll = LeRobotDataset(f"local/{rollouts.name}", root=rollouts, video_backend=video_backend())
-    demo_meta = LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend()).meta
+    demo = LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend())
+    demo_meta = demo.meta
 
     def shape(meta, key):
         return (meta.features.get(key) or {}).get("shape")
@@ -153,7 +154,7 @@ def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
     tmp = out.with_name(out.name + ".marked")
     shutil.rmtree(tmp, ignore_errors=True)
     marked = mark_demo_successes(demos, tmp) if REWARD not in demo_meta.features else None
-    source = marked or LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend())
+    source = marked or demo
     merge_datasets([source, roll], output_repo_id=f"local/{out.name}", output_dir=out)
     shutil.rmtree(tmp, ignore_errors=True)
     return out
