@@ -13,6 +13,13 @@ towards the next waypoint, until the robot is within ``tolerance`` of home:
 3. go home (position and, for absolute end-effector actions with rotation, orientation);
 4. hold home for ``settle_steps``.
 
+Beyond the paper, ``local_retries`` > 0 makes the first ``local_retries`` recoveries after each full one
+*local* (end-effector kinds with a lift axis): open, lift by ``local_lift_height`` above where the attempt
+failed, hold there, and hand back to the base — a re-grasp from just above the object instead of from home.
+From home every sampled chunk starts alike and the base commits to a grasp later, so skew barely separates
+candidates (docs/decisions.md); from above the failed grasp the very next chunk decides where to grasp, and
+skew can steer it away from the remembered failure. The sideways shift of a re-grasp is left to skew.
+
 It is bounded: every command moves at most ``max_step`` (position units) from the observed position; it
 gives up after ``max_steps`` (outcome ``"budget"``); and it aborts when the robot stops following its
 commands for ``tracking_patience`` steps in a row (tracking error above ``max_tracking_error``; outcome
@@ -31,7 +38,7 @@ from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.monitor import env_index
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 
-OUTCOMES: tuple[str, ...] = ("home", "budget", "blocked")
+OUTCOMES: tuple[str, ...] = ("home", "local", "budget", "blocked")
 _IDLE, _OPEN, _RETREAT, _HOME, _SETTLE = range(5)
 
 
@@ -66,6 +73,8 @@ class ClosedLoopRecovery:
         max_tracking_error: float = 0.05,
         tracking_patience: int = 5,
         path_capacity: int = 400,
+        local_retries: int = 0,
+        local_lift_height: float = 0.05,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -84,6 +93,15 @@ class ClosedLoopRecovery:
         for name, v in [("max_steps", max_steps), ("tracking_patience", tracking_patience), ("path", path_capacity)]:
             if v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
+        if local_retries < 0:
+            raise ValueError(f"local_retries must be >= 0, got {local_retries}")
+        if local_retries and not local_lift_height > 0:
+            raise ValueError(f"local_lift_height must be > 0, got {local_lift_height}")
+        if local_retries and space.lift_axis is None:
+            raise ValueError(
+                f"local re-grasps lift along the action space's lift axis; {space.kind} actions here have none "
+                f"(set local_retries=0)"
+            )
         if lift_height > 0 and space.lift_axis is None and space.kind != "joint_position":
             raise ValueError("lift_height > 0 needs an action space with a lift axis (or set lift_height=0)")
         if home_rotation is not None and space.rotation is None:
@@ -105,6 +123,10 @@ class ClosedLoopRecovery:
         self.tolerance, self.rotation_tolerance = float(tolerance), float(rotation_tolerance)
         self.max_steps, self.max_tracking_error = max_steps, float(max_tracking_error)
         self.tracking_patience = tracking_patience
+        self.local_retries, self.local_lift_height = int(local_retries), float(local_lift_height)
+        self._local_left = torch.full((num_envs,), self.local_retries, dtype=torch.long)
+        self._local = torch.zeros(num_envs, dtype=torch.bool)  # is the current recovery a local re-grasp
+        self._goal = torch.zeros(num_envs, p)  # where the current recovery ends: home, or above the failure
 
         self._phase = torch.zeros(num_envs, dtype=torch.long)
         self._count = torch.zeros(num_envs, dtype=torch.long)  # steps in the current phase
@@ -158,9 +180,13 @@ class ClosedLoopRecovery:
         if rot is None and sp.rotation is not None:
             rot = hold[:, sp.rotation[0] : sp.rotation[1]]
         for j, e in enumerate(ids.tolist()):
-            self._waypoints[e] = self._retreat_path(e, pos[j])
+            local = bool(self._local_left[e] > 0)
+            self._local[e] = local
+            self._local_left[e] = self._local_left[e] - 1 if local else self.local_retries
+            self._waypoints[e] = self._retreat_path(e, pos[j], self.local_lift_height if local else None)
             if torch.isnan(self.home[e]).any():  # never tracked: recover to where the robot is, lifted
                 self.home[e] = self._waypoints[e][-1] if len(self._waypoints[e]) else pos[j]
+            self._goal[e] = self._waypoints[e][-1] if local else self.home[e]
             opens = sp.gripper is not None and self.open_steps > 0 and (closed is None or bool(closed[j]))
             self._phase[e] = _OPEN if opens else _RETREAT
         self._count[ids] = 0
@@ -175,13 +201,14 @@ class ClosedLoopRecovery:
             self.outcomes[e] = None
         self._path_len[ids] = 0  # the next attempt records its own path
 
-    def _retreat_path(self, e: int, pos: Tensor) -> Tensor:
+    def _retreat_path(self, e: int, pos: Tensor, lift: float | None = None) -> Tensor:
         sp = self.space
+        lift = self.lift_height if lift is None else lift
         if sp.lift_axis is not None:
-            if self.lift_height == 0:
+            if lift == 0:
                 return torch.zeros(0, sp.position_dim)
             lifted = pos.clone()
-            lifted[sp.lift_axis] += self.lift_height
+            lifted[sp.lift_axis] += lift
             return lifted.unsqueeze(0)
         if sp.kind != "joint_position":
             return torch.zeros(0, sp.position_dim)
@@ -243,19 +270,19 @@ class ClosedLoopRecovery:
             else:
                 wp = wps[self._next_wp[e]]
         if self._phase[e] == _HOME:
-            wp = self.home[e]
-            rot = self._rotate_home(e, obs_rot)
+            wp = self._goal[e]
+            rot = self._rot[e] if self._local[e] else self._rotate_home(e, obs_rot)
             near = (pos - wp).norm() < self.tolerance
-            turned = self.home_rotation is None or (
+            turned = self.home_rotation is None or bool(self._local[e]) or (
                 _rotvec_angle_between(self._rot[e] if obs_rot is None else obs_rot, self.home_rotation)
                 < self.rotation_tolerance
             )
             if near and turned:
                 self._phase[e], self._count[e] = _SETTLE, 0
         if self._phase[e] == _SETTLE:
-            wp = self.home[e]
+            wp = self._goal[e]
             if self._count[e] >= self.settle_steps:
-                self._finish(e, "home")
+                self._finish(e, "local" if self._local[e] else "home")
             self._count[e] += 1
         self._total[e] += 1
         if self._phase[e] != _IDLE:
@@ -290,9 +317,11 @@ class ClosedLoopRecovery:
         return self._rot[e]
 
     def cancel(self, env_ids=None) -> None:
-        """Stop the listed envs' recoveries and forget their episodes (home where none was given, path)."""
+        """Stop the listed envs' recoveries and forget their episodes (home where none was given, path, the
+        local re-grasps left)."""
         ids = env_index(env_ids, self.num_envs, self._phase.device)
         self._phase[ids] = _IDLE
+        self._local_left[ids] = self.local_retries
         self._path_len[ids] = 0
         if not self._fixed_home:
             self.home[ids] = float("nan")

@@ -28,7 +28,8 @@ class StepRecord:
     chosen_candidate: int = -1
     min_distance: float = math.nan
     num_avoid: int = 0
-    # at the step a closed-loop recovery ended: "home", "budget" (step budget spent) or "blocked" (the robot
+    # at the step a closed-loop recovery ended: "home", "local" (a local re-grasp reached its point over the
+    # failed attempt), "budget" (step budget spent) or "blocked" (the robot
     # stopped following its commands); "" at every other step
     recovery_outcome: str = ""
     position: tuple[float, ...] = ()

@@ -271,6 +271,8 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
     "--policy.expected_progress_per_step=0": "--policy.expected_progress_per_step must lie in",
     "--policy.action_space.type=velocity": "--policy.action_space.type must be one of",
     "--policy.recovery.max_steps=0": "--policy.recovery.max_steps must be >= 1",
+    "--policy.recovery.local_retries=-1": "--policy.recovery.local_retries must be >= 0",
+    "--policy.recovery.local_retries=1": "lifts along the action space's lift axis",  # the planar point robot
     "--policy.skew.points=path": "--policy.skew.points must be one of chunk, end, heading",
     "--policy.skew.heading_gain=-1": "--policy.skew.heading_gain must be >= 0",
     "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs a 'diffusion' one",

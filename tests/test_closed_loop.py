@@ -1,6 +1,7 @@
 """Closed-loop recovery: it reaches home in every action space, on robots that lag or hide their targets,
 and stops (and says why) when the robot cannot follow."""
 
+import pytest
 import torch
 
 from lerobot_bgr.action_space import ActionSpace
@@ -183,3 +184,36 @@ def test_home_defaults_to_where_the_episode_began_and_resets_per_episode():
     rec.cancel([1])
     rec.track(torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.3, 0.1, 1.0, 1.0]]))
     torch.testing.assert_close(rec.home, torch.tensor([[0.1, 0.0, 1.0], [0.3, 0.1, 1.0]]))
+
+
+def test_local_regrasp_lifts_above_the_failure_then_the_next_recovery_goes_home():
+    """local_retries=1: the first recovery opens, lifts 5 cm over the failed grasp and stops there; the
+    second goes all the way home; a new episode starts with a local one again."""
+    space = ee_space("absolute_ee")
+    rec = ClosedLoopRecovery(1, space, home_position=HOME, lift_height=0.1, local_retries=1, max_steps=300)
+    grasp = [0.3, 0.2, 0.85]
+    arm = LaggingArm(grasp)
+    rec.start([0], arm.state(), torch.tensor([[*grasp, 0.0]]))  # gripper commanded closed
+    path = run(rec, arm, arm.step_absolute)
+    assert rec.outcomes[0] == "local"
+    above = torch.tensor([0.3, 0.2, 0.90])
+    assert float((arm.pos - above).norm()) < 0.02, arm.pos  # over the grasp, not home
+    assert (path[:, :2] - torch.tensor(grasp[:2])).norm(dim=-1).max() < 0.02  # straight up only
+    assert arm.grip == 1.0  # opened
+    rec.start([0], arm.state(), torch.tensor([[*above.tolist(), 1.0]]))
+    run(rec, arm, arm.step_absolute)
+    assert rec.outcomes[0] == "home" and float((arm.pos - HOME).norm()) < 0.02
+    rec.start([0], arm.state(), None)  # local again: the count restarts after a full recovery
+    run(rec, arm, arm.step_absolute)
+    assert rec.outcomes[0] == "local"
+    rec.cancel([0])  # a new episode: local first
+    arm = LaggingArm(grasp)
+    rec.start([0], arm.state(), None)
+    run(rec, arm, arm.step_absolute)
+    assert rec.outcomes[0] == "local"
+
+
+def test_local_regrasp_needs_a_lift_axis():
+    space = ActionSpace("joint_position", action_dim=2, state_dim=2, position=(0, 1), state_position=(0, 1))
+    with pytest.raises(ValueError, match="lift axis"):
+        ClosedLoopRecovery(1, space, lift_height=0.0, local_retries=1)

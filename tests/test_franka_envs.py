@@ -278,3 +278,39 @@ def test_objectlift_objects_override_replaces_the_split():
         BGRObjectLiftEnv(task="adversarial", objects=["pool999_box"])
     with pytest.raises(ValueError, match="objects is empty"):
         SimObjectLiftEnv("test", objects=())
+
+
+def test_local_regrasp_releases_the_object_and_waits_over_it():
+    """`recovery.local_retries`: triggered with the object in a closed gripper, the local re-grasp opens, rises
+    5 cm over the grasp through the OSC controller's lag, and leaves the object on the table under it."""
+    import torch
+
+    from lerobot_bgr.action_space import ActionSpace
+    from lerobot_bgr.closed_loop import ClosedLoopRecovery
+
+    env = SimObjectLiftEnv("train")
+    obs, _ = env.reset(seed=3)
+    on_table = env.object_frame()[0][2]
+    expert = ObjectLiftExpert(env, np.random.default_rng(3))
+    for _ in range(200):
+        action = expert.act()
+        obs, *_ = env.step(action)
+        if expert.script.phase == "lift":
+            break
+    assert expert.script.phase == "lift"
+    space = ActionSpace("absolute_ee", action_dim=7, state_dim=obs["agent_pos"].shape[0], position=(0, 1, 2),
+                        state_position=(0, 1, 2), rotation=(3, 6), state_rotation=(3, 6), gripper=6,
+                        gripper_open=-1.0, lift_axis=2)  # fmt: skip
+    rec = ClosedLoopRecovery(1, space, home_position=HOME_POSITION, local_retries=1, max_steps=100)
+    grasp = obs["agent_pos"][:3].copy()
+    rec.start([0], torch.as_tensor(obs["agent_pos"]).unsqueeze(0), torch.as_tensor(action).unsqueeze(0))
+    for _ in range(100):
+        if not rec.active[0]:
+            break
+        obs, *_ = env.step(rec.next_action([0], torch.as_tensor(obs["agent_pos"]).unsqueeze(0))[0].numpy())
+    assert rec.outcomes[0] == "local"
+    np.testing.assert_allclose(obs["agent_pos"][:3], grasp + [0, 0, 0.05], atol=0.015)
+    for _ in range(10):  # the released object stays down
+        obs, _, _, _, info = env.step(np.r_[obs["agent_pos"][:6], -1.0].astype(np.float32))
+    assert abs(env.object_frame()[0][2] - on_table) < 0.01 and not info["is_success"]
+    env.close()

@@ -190,10 +190,17 @@ class BGRPolicy(PreTrainedPolicy):
                 home_steps=rc.home_steps,
                 settle_steps=rc.settle_steps,
             )
+        if rc.local_retries and space.lift_axis is None:
+            raise ValueError(
+                f"--policy.recovery.local_retries={rc.local_retries} lifts along the action space's lift axis, and "
+                f"these {space.kind} actions have none (set --policy.action_space.lift_axis, or local_retries=0)"
+            )
         return ClosedLoopRecovery(
             num_envs,
             space,
             home_position=home,
+            local_retries=rc.local_retries,
+            local_lift_height=rc.local_lift_height,
             home_rotation=rc.home_rotation,
             lift_height=rc.lift_height if space.lift_axis is not None else 0.0,
             open_steps=rc.open_steps if space.gripper is not None else 0,
