@@ -54,6 +54,10 @@ class RetractRecovery:
     ``home_position`` / ``home_rotation`` (axis-angle) of ``None`` keep the lifted position / current
     orientation. Phases run in order: ``open_steps`` (only for envs whose gripper is closed), ``lift_steps``,
     ``home_steps``, ``settle_steps`` holding the home pose.
+
+    Beyond the paper, ``local_retries`` > 0: after each full retract the next ``local_retries`` are local
+    re-grasps — open, lift by ``local_lift_height`` over where the attempt failed, hold ``settle_steps``, no
+    home phase (see :mod:`lerobot_bgr.closed_loop` for why).
     """
 
     def __init__(
@@ -68,7 +72,13 @@ class RetractRecovery:
         lift_steps: int = 15,
         home_steps: int = 20,
         settle_steps: int = 5,
+        local_retries: int = 0,
+        local_lift_height: float = 0.05,
     ) -> None:
+        if local_retries < 0:
+            raise ValueError(f"local_retries must be >= 0, got {local_retries}")
+        if local_retries and not local_lift_height > 0:
+            raise ValueError(f"local_lift_height must be > 0, got {local_lift_height}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         for name, value in [("open_steps", open_steps), ("settle_steps", settle_steps)]:
@@ -95,6 +105,11 @@ class RetractRecovery:
         self.open_steps, self.lift_steps = open_steps, lift_steps
         self.home_steps, self.settle_steps = home_steps, settle_steps
         self.max_len = open_steps + lift_steps + home_steps + settle_steps
+        if local_retries and (layout or ActionLayout()).lift_axis is None:
+            raise ValueError("local re-grasps lift along the lift axis; this action layout has none")
+        self.local_retries, self.local_lift_height = int(local_retries), float(local_lift_height)
+        self._local_left = torch.full((num_envs,), self.local_retries, dtype=torch.long)
+        self.last_was_local = torch.zeros(num_envs, dtype=torch.bool)
         self._plan = torch.zeros(num_envs, self.max_len, self.layout.action_dim)
         self._length = torch.zeros(num_envs, dtype=torch.long)
         self._cursor = torch.zeros(num_envs, dtype=torch.long)
@@ -133,10 +148,14 @@ class RetractRecovery:
             else torch.as_tensor(gripper_closed, dtype=torch.bool).reshape(n)
         )
 
+        local = self._local_left[ids] > 0
+        self._local_left[ids] = torch.where(local, self._local_left[ids] - 1, self.local_retries)
+        self.last_was_local[ids] = local
         lifted = eef_pos.clone()
         if self.layout.lift_axis is not None:
-            lifted[:, self.layout.lift_axis] += self.lift_height
-        home = lifted if self.home_position is None else self.home_position.expand(n, pdim)
+            lifted[:, self.layout.lift_axis] += torch.where(local, self.local_lift_height, self.lift_height)
+        home = lifted if self.home_position is None else self.home_position.expand(n, pdim).clone()
+        home[local] = lifted[local]  # a local re-grasp ends over the failure
 
         def ramp(steps: int) -> Tensor:  # fractions 1/steps .. 1, shape [1, steps, 1]
             return (torch.arange(1, steps + 1, dtype=torch.float32) / steps).view(1, steps, 1)
@@ -154,21 +173,29 @@ class RetractRecovery:
         plan[..., lay.position[0] : lay.position[1]] = pos
         if lay.rotation is not None:
             rot = eef_rot.unsqueeze(1).expand(n, self.max_len, 3).clone()
-            if self.home_rotation is not None:
+            if self.home_rotation is not None and not local.all():
                 q0 = rotvec_to_quat(eef_rot).unsqueeze(1)
                 q1 = rotvec_to_quat(self.home_rotation).expand(n, 4).unsqueeze(1)
                 start = self.open_steps + self.lift_steps
                 rot[:, start : start + self.home_steps] = quat_to_rotvec(quat_slerp(q0, q1, ramp(self.home_steps)))
                 rot[:, start + self.home_steps :] = self.home_rotation
+                rot[local] = eef_rot[local].unsqueeze(1)  # a local re-grasp keeps its orientation
             plan[..., lay.rotation[0] : lay.rotation[1]] = rot
         if lay.gripper is not None:
             plan[..., lay.gripper] = lay.gripper_open
+        # a local re-grasp has no home phase: its settle follows the lift
+        length = torch.full((n,), self.max_len, dtype=torch.long)
+        drop = local.nonzero().flatten()
+        if drop.numel():
+            start = self.open_steps + self.lift_steps
+            plan[drop, start : self.max_len - self.home_steps] = plan[drop, start + self.home_steps :].clone()
+            length[drop] -= self.home_steps
         # envs whose gripper is already open skip the open phase: shift their plan forward
         skip = (~closed).nonzero().flatten()
         if skip.numel() and self.open_steps:
             plan[skip, : self.max_len - self.open_steps] = plan[skip, self.open_steps :].clone()
         self._plan[ids] = plan
-        self._length[ids] = self.max_len - torch.where(closed, 0, self.open_steps)
+        self._length[ids] = length - torch.where(closed, 0, self.open_steps)
         self._cursor[ids] = 0
 
     def next_action(self, env_ids=None) -> Tensor:
@@ -182,9 +209,11 @@ class RetractRecovery:
         return out
 
     def cancel(self, env_ids=None) -> None:
+        """Stop the listed envs' retracts; a new episode starts with its local re-grasps again."""
         ids = env_index(env_ids, self.num_envs, self._plan.device)
         self._length[ids] = 0
         self._cursor[ids] = 0
+        self._local_left[ids] = self.local_retries
 
 
 class IntervalRecovery:

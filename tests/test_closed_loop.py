@@ -217,3 +217,26 @@ def test_local_regrasp_needs_a_lift_axis():
     space = ActionSpace("joint_position", action_dim=2, state_dim=2, position=(0, 1), state_position=(0, 1))
     with pytest.raises(ValueError, match="lift axis"):
         ClosedLoopRecovery(1, space, lift_height=0.0, local_retries=1)
+
+
+def test_open_loop_local_regrasp_plans_lift_and_hold_only():
+    """The open-loop retract with local_retries=1: local plan = open, lift 5 cm, hold (no home phase, same
+    orientation); the next is the full retract home; a new episode starts local again."""
+    layout = ActionLayout(action_dim=7)
+    rec = RetractRecovery(
+        1, layout, home_position=HOME.tolist(), home_rotation=[3.0, 0.0, 0.0], local_retries=1, settle_steps=5
+    )
+    pos, rot = torch.tensor([[0.3, 0.2, 0.85]]), torch.tensor([[2.9, 0.1, 0.0]])
+    rec.start([0], pos, rot, torch.tensor([True]))
+    assert int(rec.remaining[0]) == rec.open_steps + rec.lift_steps + rec.settle_steps
+    plan = torch.stack([rec.next_action([0])[0] for _ in range(int(rec.remaining[0]))])
+    torch.testing.assert_close(plan[-1, :3], torch.tensor([0.3, 0.2, 0.90]))
+    torch.testing.assert_close(plan[:, 3:6], rot.expand(len(plan), 3))
+    assert (plan[:, :2] - pos[0, :2]).abs().max() < 1e-6 and (plan[:, 6] == -1.0).all()
+    rec.start([0], plan[-1:, :3], rot, torch.tensor([False]))
+    full = torch.stack([rec.next_action([0])[0] for _ in range(int(rec.remaining[0]))])
+    assert len(full) == rec.lift_steps + rec.home_steps + rec.settle_steps
+    torch.testing.assert_close(full[-1, :3], HOME)
+    rec.cancel([0])
+    rec.start([0], pos, rot, torch.tensor([True]))
+    assert int(rec.remaining[0]) == rec.open_steps + rec.lift_steps + rec.settle_steps

@@ -185,7 +185,7 @@ class RecoveryConfig:
     max_tracking_error: float | None = None  # the robot is "not following" beyond this lag ...
     tracking_patience: int = 5  # ... for this many steps in a row: abort (outcome "blocked")
     max_steps: int = 100  # give up after this many steps (outcome "budget")
-    # beyond the paper (closed loop, EE kinds with a lift axis): after each full recovery the next
+    # beyond the paper (EE kinds with a lift axis, either mode): after each full recovery the next
     # local_retries ones are local re-grasps -- open, lift local_lift_height over the failed attempt, retry
     # from there (0, the paper's: every recovery goes home; docs/decisions.md, "A recovery that fits the failure")
     local_retries: int = 0
@@ -208,8 +208,6 @@ class RecoveryConfig:
             raise ValueError(f"--policy.recovery.local_retries must be >= 0, got {self.local_retries}")
         if self.local_retries and not self.local_lift_height > 0:
             raise ValueError(f"--policy.recovery.local_lift_height must be > 0, got {self.local_lift_height}")
-        if self.local_retries and self.mode != "closed_loop":
-            raise ValueError("--policy.recovery.local_retries needs --policy.recovery.mode=closed_loop")
         for name in ("tracking_patience", "max_steps", "lift_steps", "home_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--policy.recovery.{name} must be >= 1, got {getattr(self, name)}")

@@ -168,6 +168,11 @@ class BGRPolicy(PreTrainedPolicy):
     def make_recovery(self, num_envs: int, space: ActionSpace):
         rc = self.config.recovery
         home = self.home_position(space)
+        if rc.local_retries and space.lift_axis is None:
+            raise ValueError(
+                f"--policy.recovery.local_retries={rc.local_retries} lifts along the action space's lift axis, and "
+                f"these {space.kind} actions have none (set --policy.action_space.lift_axis, or local_retries=0)"
+            )
         if rc.mode == "open_loop":
             layout = ActionLayout(
                 action_dim=space.action_dim,
@@ -189,11 +194,8 @@ class BGRPolicy(PreTrainedPolicy):
                 lift_steps=rc.lift_steps,
                 home_steps=rc.home_steps,
                 settle_steps=rc.settle_steps,
-            )
-        if rc.local_retries and space.lift_axis is None:
-            raise ValueError(
-                f"--policy.recovery.local_retries={rc.local_retries} lifts along the action space's lift axis, and "
-                f"these {space.kind} actions have none (set --policy.action_space.lift_axis, or local_retries=0)"
+                local_retries=rc.local_retries,
+                local_lift_height=rc.local_lift_height,
             )
         return ClosedLoopRecovery(
             num_envs,
