@@ -23,7 +23,9 @@ from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
 from lerobot_bgr_envs.caddy_geometry import DEFAULT_BLOCKED, nearest_affordance, to_caddy_frame
-from lerobot_policy_bgr.benchmark import PRESETS, preset_obs, trained_checkpoints
+from lerobot_policy_bgr.benchmark_jobs import preset_obs
+from lerobot_policy_bgr.benchmark_presets import PRESETS
+from lerobot_policy_bgr.benchmark_training import trained_checkpoints
 from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import torch
 
-from lerobot_policy_bgr import benchmark
-from lerobot_policy_bgr.benchmark import preset_obs
+from lerobot_policy_bgr.benchmark_jobs import preset_obs
 from lerobot_policy_bgr.benchmark_presets import PRESETS
+from lerobot_policy_bgr.benchmark_training import train_policy
 from lerobot_policy_bgr.evaluate import evaluate
 from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
@@ -47,9 +47,9 @@ def main() -> None:
     torch.set_num_threads(1)
     preset = PRESETS[args.preset]
     train_args = _merge(preset.base_args, args.overrides)
-    base = benchmark.train_policy("diffusion", args.data, args.out / "base", args.steps, 0, train_args, 64)
+    base = train_policy("diffusion", args.data, args.out / "base", args.steps, 0, train_args, 64)
     # the bare base policy ("base" mode) needs no value head; a 1-step one only fills the wrapper's slot
-    value = benchmark.train_policy("bgr_value", args.data, args.out / "value", 1, 0, preset.value_args, 8)
+    value = train_policy("bgr_value", args.data, args.out / "value", 1, 0, preset.value_args, 8)
     seeds = list(range(args.eval_seed, args.eval_seed + args.episodes))
     report = {"flags": list(train_args), "steps": args.steps, "seeds": seeds, "success": {}}
     for variant in args.variants:

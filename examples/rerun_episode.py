@@ -21,7 +21,9 @@ import rerun as rr
 import torch
 from lerobot.envs.utils import preprocess_observation
 
-from lerobot_policy_bgr.benchmark import PRESETS, preset_obs, trained_checkpoints
+from lerobot_policy_bgr.benchmark_jobs import preset_obs
+from lerobot_policy_bgr.benchmark_presets import PRESETS
+from lerobot_policy_bgr.benchmark_training import trained_checkpoints
 from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
 

@@ -211,7 +211,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     from dataclasses import replace
 
     import lerobot_bgr_envs.collect
-    from lerobot_policy_bgr import benchmark
+    from lerobot_policy_bgr import benchmark, benchmark_training
     from lerobot_policy_bgr.benchmark_presets import PRESETS
 
     preset = replace(
@@ -234,7 +234,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
         raise Evaluating
 
     monkeypatch.setattr(lerobot_bgr_envs.collect, "collect", lambda request: None)
-    monkeypatch.setattr(benchmark, "train_policy", fake_train)
+    monkeypatch.setattr(benchmark_training, "train_policy", fake_train)
     monkeypatch.setattr(benchmark, "run_jobs", fake_run_jobs)
     with pytest.raises(Evaluating):
         benchmark.benchmark(preset, tmp_path)

@@ -1,6 +1,6 @@
 """Small sub-policies trained in-process in seconds: for tests, benchmarks and examples on CPU.
 
-Users train with ``lerobot-train`` (``benchmark.train_policy`` drives it); this module writes the same
+Users train with ``lerobot-train`` (``benchmark_training.train_policy`` drives it); this module writes the same
 ``pretrained_model`` layout (config, weights, processors) without a subprocess, so that a test or a timing script
 can have a trained base and value head on PointGoals-sized data in seconds.
 """

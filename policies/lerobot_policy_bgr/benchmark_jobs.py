@@ -1,0 +1,116 @@
+"""Evaluation jobs: one method of one model on one env variant and a list of start states, and a pool that runs
+them in spawned processes under one progress bar (results do not depend on how many workers ran them)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lerobot_policy_bgr.benchmark_presets import METHODS, Preset
+from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+
+
+def preset_obs(preset: Preset) -> dict:
+    """What the preset's policies see, as :mod:`lerobot_policy_bgr.factory` keywords."""
+    return {"obs_type": preset.obs_type, "image_size": preset.image_size}
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    """One method of one model on one variant: the unit the evaluation workers share out."""
+
+    env_type: str
+    variant: str
+    method: str
+    seed: int
+    base: Path
+    value: Path
+    preset: Preset
+    eval_seeds: list[int]
+    horizon: int
+    overrides: dict = field(default_factory=dict)  # BGRConfig fields, e.g. the calibrated progress_ratio
+    part: int = 0  # tells apart jobs that split one evaluation's seeds
+
+    @property
+    def key(self) -> tuple[str, str, int, int]:
+        return self.variant, self.method, self.seed, self.part
+
+    def __call__(self, progress=None) -> tuple[list, list | None]:
+        """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure); with
+        ``record_values`` in ``overrides``, every episode's value distributions and the monitor's settings
+        instead (calibration)."""
+        import torch
+
+        from lerobot_policy_bgr.evaluate import evaluate
+
+        torch.set_num_threads(1)
+        torch.manual_seed(self.seed)  # per job, so a job's result does not depend on which worker ran it
+        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints one line per weights file loaded
+            policy, pre, post = make_bgr_policy(
+                self.env_type, self.variant, self.base, self.value, self.method, self.preset.bgr_args,
+                self.overrides, **preset_obs(self.preset),
+            )  # fmt: skip
+        values = [] if self.overrides.get("record_values") else None
+        outcomes = evaluate(
+            policy,
+            pre,
+            post,
+            make_env_fn(self.env_type, self.variant, **preset_obs(self.preset)),
+            self.eval_seeds,
+            horizon=self.horizon,
+            batch_size=self.preset.batch_size,
+            desc=f"{self.env_type}/{self.variant} {self.method} model {self.seed}",
+            progress=progress,
+            value_traces=values,
+        )
+        if values is not None:
+            return outcomes, (values, policy.monitor_kwargs())
+        trace = None
+        if self.method == "bgr":
+            # the last batch's records, cut where each episode ended (finished envs keep stepping)
+            last_batch = len(self.eval_seeds) % self.preset.batch_size or self.preset.batch_size
+            ends = [o.steps for o in outcomes[-last_batch:]]
+            trace = [r.to_dict() for r in policy.telemetry if r.step < ends[r.env_index]]
+        return outcomes, trace
+
+
+def _job_in_worker(job: EvalJob, queue) -> tuple[list, list[dict] | None]:
+    return job(progress=queue.put)
+
+
+def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
+    """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes."""
+    from tqdm import tqdm
+
+    total = sum(len(j.eval_seeds) for j in jobs)
+    label = f"{jobs[0].env_type}: {len(jobs)} evaluations"
+    if workers <= 1:
+        with tqdm(total=total, desc=label) as bar:
+            return {j.key: j(progress=bar.update) for j in jobs}
+    import multiprocessing as mp
+    import queue as queue_mod
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")  # robosuite's GL contexts and torch do not survive fork
+    # longest first (BGR samples N chunks and recovers), so the workers finish together
+    order = sorted(jobs, key=lambda j: METHODS.index(j.method), reverse=True)
+    results = {}
+    with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        q = manager.Queue()
+        futures = {pool.submit(_job_in_worker, j, q): j for j in order}
+        with tqdm(total=total, desc=label) as bar:
+            pending = set(futures)
+            while pending:
+                try:
+                    bar.update(q.get(timeout=1.0))
+                except queue_mod.Empty:
+                    pass
+                for f in [f for f in pending if f.done()]:
+                    pending.discard(f)
+                    j = futures[f]
+                    results[j.key] = f.result()  # re-raises a worker's error here
+            while not q.empty():
+                bar.update(q.get())
+    return results

@@ -1,0 +1,121 @@
+"""Demos and ``lerobot-train`` runs for the benchmark and the scripts in ``benchmarks/``: where a run's models live,
+training one policy type on a dataset (reused when its last checkpoint exists), and the preset's demos."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from lerobot_policy_bgr.benchmark_presets import Preset
+
+# one DataLoader worker when there is a spare core: LeRobotDataset's delta-timestamp queries cost about as much
+# as a diffusion update on CPU (data_s 0.25 s vs updt_s 0.23 s per batch of 64), so they overlap
+_TRAIN_WORKERS = 1 if (os.cpu_count() or 1) > 1 else 0
+
+
+def log_line(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def pretrained_dir(train_dir: Path) -> Path:
+    """Where lerobot-train leaves the final ``pretrained_model`` of a run in ``train_dir``."""
+    return train_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+def model_dir(out: Path, env_type: str, seed: int) -> Path:
+    """A benchmark run's training directory for one task and model seed (``base/`` and ``value/`` inside)."""
+    return out / "models" / env_type / f"seed{seed}"
+
+
+def trained_checkpoints(out: Path, env_type: str, seed: int) -> tuple[Path, Path]:
+    """The (base, value) checkpoints a finished benchmark run in ``out`` trained for one task and model seed."""
+    mdir = model_dir(out, env_type, seed)
+    return pretrained_dir(mdir / "base"), pretrained_dir(mdir / "value")
+
+
+def train_policy(
+    policy_type: str, data: Path, out: Path, steps: int, seed: int, extra: tuple[str, ...], batch_size: int = 64
+) -> Path:
+    ckpt = pretrained_dir(out)
+    if ckpt.is_dir():
+        log_line(f"reusing {ckpt}")
+        return ckpt
+    if out.exists():  # a run that died before its last checkpoint: lerobot-train refuses an existing dir
+        import shutil
+
+        shutil.rmtree(out)
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot.scripts.lerobot_train",
+        f"--policy.type={policy_type}",
+        f"--dataset.repo_id=local/{data.name}",
+        f"--dataset.root={data}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        f"--steps={steps}",
+        f"--batch_size={batch_size}",
+        f"--num_workers={_TRAIN_WORKERS}",
+        f"--log_freq={max(1, steps // 5)}",
+        f"--save_freq={steps}",
+        "--env_eval_freq=0",
+        "--wandb.enable=false",
+        f"--seed={seed}",
+        *extra,
+    ]
+    if policy_type == "diffusion":
+        cmd += ["--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
+    log_path = out.with_name(out.name + ".log")
+    log_line(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out} (log: {log_path})")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.PIPE, text=True, env=os.environ | {"OMP_NUM_THREADS": "1"}
+        )
+        for line in proc.stderr:  # lerobot logs to stderr; echo its periodic step lines as progress
+            log.write(line)
+            if " step:" in line:
+                log_line(f"  {policy_type} seed {seed}: {line.strip().split(' step:', 1)[1][:90]}")
+        proc.wait()
+    if proc.returncode != 0:
+        raise RuntimeError(f"lerobot-train {policy_type} failed; see {log_path}:\n{log_path.read_text()[-4000:]}")
+    return ckpt
+
+
+def collect_demos(preset: Preset, env_type: str, data_root: Path) -> Path:
+    """The preset's expert demos of ``env_type``/train under ``data_root`` (reused when already collected)."""
+    from lerobot_bgr_envs.collect import CollectRequest, collect
+
+    demos = preset.num_demos(env_type)
+    data = data_root / f"{env_type}_train_{demos}_{preset.obs_type}"
+    log_line(f"demos: {demos} expert episodes of {env_type}/train -> {data}")
+    collect(
+        CollectRequest(
+            env=env_type,
+            episodes=demos,
+            root=data,
+            repo_id=f"local/{data.name}",
+            obs_type=preset.obs_type,
+            image_size=preset.image_size,
+            workers=2,
+            videos=preset.obs_type != "state",
+        )
+    )
+    return data
+
+
+def train_models(preset: Preset, env_type: str, data: Path, out: Path) -> dict[int, tuple[Path, Path]]:
+    """``{model seed: (base checkpoint, value checkpoint)}``, trained with ``lerobot-train`` on ``data``."""
+    models = {}
+    for seed in preset.model_seeds:
+        mdir = model_dir(out, env_type, seed)
+        base_steps, batch = preset.num_base_steps(env_type), preset.train_batch_size
+        models[seed] = (
+            train_policy("diffusion", data, mdir / "base", base_steps, seed, preset.base_args, batch),
+            train_policy("bgr_value", data, mdir / "value", preset.value_steps, seed, preset.value_args, batch),
+        )
+    return models
