@@ -12,11 +12,15 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load_ablation():
-    spec = importlib.util.spec_from_file_location("ablation", ROOT / "benchmarks" / "ablation.py")
+def load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def load_ablation():
+    return load_script("ablation")
 
 
 def test_a_variant_names_a_method_and_nested_overrides():
@@ -65,3 +69,28 @@ def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
     bad = [*cmd[:-1], f"often_v=interval:value_policy_path={tmp_path / 'nowhere'}"]
     proc = subprocess.run(bad, capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode != 0 and "is not a directory" in proc.stderr
+
+
+def _run(tmp_path, name, env, successes, seeds=(7, 8, 9, 10)):
+    eps = [[{"seed": s, "success": ok, "recoveries": 1} for s, ok in zip(seeds, successes, strict=True)]]
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps({"env": env, "preset": "quick", "model_seeds": [0], "episodes": {name: eps}}))
+    return f"{path}:{name}"
+
+
+def test_variants_of_separate_runs_pair_by_start_state(tmp_path):
+    """benchmarks/pair_results.py: a variant measured later pairs with an earlier run's by start state."""
+    pair_table = load_script("pair_results").pair_table
+    ref = _run(tmp_path, "aware", "bgr_caddy/test", [True, False, False, True])
+    new = _run(tmp_path, "aware_local", "bgr_caddy/test", [True, True, True, False])
+    rows, table = pair_table(ref, [new])
+    assert [r["variant"] for r in rows] == ["aware", "aware_local"] and rows[1]["success"] == 0.75
+    pr = rows[1]["vs_ref"]
+    assert pr["only_a"] == [[0, 8], [0, 9]] and pr["only_b"] == [[0, 10]] and pr["sign_test_p"] == 1.0
+    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 |" in table
+    with pytest.raises(ValueError, match="not run on the same models and start states"):
+        pair_table(ref, [_run(tmp_path, "other_seeds", "bgr_caddy/test", [True] * 4, seeds=(1, 2, 3, 4))])
+    with pytest.raises(ValueError, match="is on bgr_caddy/train"):
+        pair_table(ref, [_run(tmp_path, "train", "bgr_caddy/train", [True] * 4)])
+    with pytest.raises(ValueError, match="has no variant 'nope'"):
+        pair_table(ref.rpartition(":")[0] + ":nope", [new])

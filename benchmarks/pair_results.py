@@ -1,0 +1,85 @@
+"""Pair variants from different ``benchmarks/ablation.py`` runs by start state: success, the start states only one
+of each pair solved, and the exact sign test on those.
+
+An ablation pairs every variant with its first; a variant measured later (a new option, a new head) on the same
+checkpoints, env variant and start states is paired here with any variant of an earlier run, without rerunning
+it. Runs on other start states or checkpoints are refused (``matched_pairs``)::
+
+    python benchmarks/pair_results.py --ref benchmarks/results/ablation/caddy_test_base.json:base \\
+        benchmarks/results/ablation/caddy_test_value_heads_skew.json:aware new.json:aware_local
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_policy_bgr.benchmark_stats import matched_pairs
+
+
+def load_variant(spec: str) -> tuple[str, dict, list[list[dict]]]:
+    """``file.json:variant`` -> (label, the run's header, that variant's episodes ``[model][episode]``)."""
+    path, sep, name = spec.rpartition(":")
+    if not sep or not path:
+        raise ValueError(f"{spec!r}: expected <ablation json>:<variant name>")
+    run = json.loads(Path(path).read_text())
+    if name not in run.get("episodes", {}):
+        raise ValueError(f"{path} has no variant {name!r} (it has: {', '.join(run.get('episodes', {}))})")
+    header = {k: run.get(k) for k in ("env", "preset", "model_seeds")}
+    return name, header, run["episodes"][name]
+
+
+def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
+    """Rows (one per variant, the reference first) and the markdown table of them."""
+    ref_name, ref_head, ref_eps = load_variant(ref)
+    rows = []
+    for spec in [ref, *others]:
+        name, head, eps = load_variant(spec)
+        if head["env"] != ref_head["env"]:
+            raise ValueError(f"{spec} is on {head['env']}, the reference on {ref_head['env']}")
+        flat = [e for model in eps for e in model]
+        row = {
+            "variant": name,
+            "source": spec.rpartition(":")[0],
+            "success": float(np.mean([e["success"] for e in flat])),
+            "recoveries": float(np.mean([e["recoveries"] for e in flat])),
+            "episodes": len(flat),
+        }
+        if spec != ref:
+            row["vs_ref"] = matched_pairs(eps, ref_eps)
+        rows.append(row)
+    lines = [
+        f"{ref_head['env']}, paired with `{ref_name}` by start state",
+        "",
+        f"| variant | success | only it | only {ref_name} | sign test p | recoveries |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        pr = r.get("vs_ref")
+        pair = f"{len(pr['only_a'])} | {len(pr['only_b'])} | {pr['sign_test_p']:.3f}" if pr else "– | – | –"
+        lines.append(f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} |")
+    return rows, "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--ref", required=True, help="<ablation json>:<variant> every other is paired with")
+    p.add_argument("variants", nargs="+", help="<ablation json>:<variant>")
+    p.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    args = p.parse_args()
+    try:
+        rows, table = pair_table(args.ref, args.variants)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    print(table)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(rows, indent=1))
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
