@@ -268,3 +268,20 @@ def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
         mod.merge([a, a])
     with pytest.raises(SystemExit, match=r"differ in preset or settings \(\['lr'\]\)"):
         mod.merge([a, run("bgr_fetch", "{}", lr="1e-4")])
+
+
+def test_train_workers_reads_the_last_logged_interval(tmp_path):
+    """benchmarks/train_workers.py times each setting from lerobot-train's own last periodic line."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("train_workers", root / "benchmarks" / "train_workers.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    log = tmp_path / "base.log"
+    log.write_text("step:40 loss:0.3 updt_s:0.573 data_s:0.193 smpl\nstep:80 loss:0.2 updt_s:0.231 data_s:0.004\n")
+    assert mod.last_interval(log) == (0.231, 0.004)
+    log.write_text("Traceback: no steps\n")
+    with pytest.raises(ValueError, match="has no 'updt_s"):
+        mod.last_interval(log)

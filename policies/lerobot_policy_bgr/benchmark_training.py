@@ -37,8 +37,17 @@ def trained_checkpoints(out: Path, env_type: str, seed: int) -> tuple[Path, Path
 
 
 def train_policy(
-    policy_type: str, data: Path, out: Path, steps: int, seed: int, extra: tuple[str, ...], batch_size: int = 64
+    policy_type: str,
+    data: Path,
+    out: Path,
+    steps: int,
+    seed: int,
+    extra: tuple[str, ...],
+    batch_size: int = 64,
+    num_workers: int | None = None,
 ) -> Path:
+    """``lerobot-train`` one policy on ``data`` into ``out`` (reused when its last checkpoint exists); its log is
+    ``out`` + ``.log``. ``num_workers`` (DataLoader workers) defaults to one where there is a spare core."""
     ckpt = pretrained_dir(out)
     if ckpt.is_dir():
         log_line(f"reusing {ckpt}")
@@ -59,7 +68,7 @@ def train_policy(
         f"--output_dir={out}",
         f"--steps={steps}",
         f"--batch_size={batch_size}",
-        f"--num_workers={_TRAIN_WORKERS}",
+        f"--num_workers={_TRAIN_WORKERS if num_workers is None else num_workers}",
         f"--log_freq={max(1, steps // 5)}",
         f"--save_freq={steps}",
         "--env_eval_freq=0",
