@@ -230,3 +230,27 @@ def test_a_read_only_root_is_refused_before_the_first_episode(tmp_path, monkeypa
         with pytest.raises(SystemExit, match=f"{readonly} is not writable"):
             cli.main(["collect", "--env", "bgr_point", "--episodes", "2", "--root", str(root), "--repo-id", "local/p"])
     assert not started and not list(readonly.iterdir())
+
+
+def test_lerobots_torchcodec_probe_is_quiet_only_inside_the_block(caplog):
+    """merge_datasets opens datasets with LeRobot's default backend: where torchcodec cannot load, its probe logs a
+    long traceback and falls back to pyav. quiet_backend_probe hides that one warning inside its block only."""
+    import logging
+
+    from lerobot.utils.import_utils import get_safe_default_video_backend
+
+    from lerobot_bgr_envs.recording import quiet_backend_probe, video_backend
+
+    name = "lerobot.utils.import_utils"
+    before = logging.getLogger(name).level
+    caplog.set_level(logging.WARNING, logger=name)
+    with quiet_backend_probe():
+        inside = get_safe_default_video_backend()
+    quiet = [r for r in caplog.records if r.name == name]
+    assert inside == video_backend() and quiet == []
+    assert logging.getLogger(name).level == logging.WARNING  # restored (caplog had set it)
+    outside = get_safe_default_video_backend()
+    loud = [r for r in caplog.records if r.name == name]
+    if outside == "pyav":  # torchcodec missing or (this machine) installed but unloadable: LeRobot says so
+        assert loud and "torchcodec" in loud[0].getMessage()
+    logging.getLogger(name).setLevel(before)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import logging
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -25,6 +27,23 @@ def video_backend() -> str:
         return "torchcodec"
     except (ImportError, OSError, RuntimeError):
         return "pyav"
+
+
+@contextlib.contextmanager
+def quiet_backend_probe():
+    """For LeRobot tools that open datasets themselves (``merge_datasets``): where torchcodec cannot load, LeRobot's
+    own probe falls back to pyav — the backend :func:`video_backend` picks — after logging that traceback; inside
+    this block that one logger (``lerobot.utils.import_utils``) shows errors only. Elsewhere nothing changes."""
+    logger = logging.getLogger("lerobot.utils.import_utils")
+    if video_backend() != "pyav":
+        yield
+        return
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 REWARD_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}

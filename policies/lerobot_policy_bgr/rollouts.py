@@ -138,7 +138,7 @@ def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
     from lerobot.datasets.dataset_tools import merge_datasets
     from lerobot.utils.constants import REWARD
 
-    from lerobot_bgr_envs.recording import video_backend
+    from lerobot_bgr_envs.recording import quiet_backend_probe, video_backend
 
     roll = LeRobotDataset(f"local/{rollouts.name}", root=rollouts, video_backend=video_backend())
     demo = LeRobotDataset(f"local/{demos.name}", root=demos, video_backend=video_backend())
@@ -155,6 +155,7 @@ def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     marked = mark_demo_successes(demos, tmp) if REWARD not in demo_meta.features else None
     source = marked or demo
-    merge_datasets([source, roll], output_repo_id=f"local/{out.name}", output_dir=out)
+    with quiet_backend_probe():  # merge_datasets opens datasets without a backend: LeRobot probes torchcodec
+        merge_datasets([source, roll], output_repo_id=f"local/{out.name}", output_dir=out)
     shutil.rmtree(tmp, ignore_errors=True)
     return out
