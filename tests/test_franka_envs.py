@@ -314,3 +314,30 @@ def test_local_regrasp_releases_the_object_and_waits_over_it():
         obs, _, _, _, info = env.step(np.r_[obs["agent_pos"][:6], -1.0].astype(np.float32))
     assert abs(env.object_frame()[0][2] - on_table) < 0.01 and not info["is_success"]
     env.close()
+
+
+def test_state_only_envs_make_their_gl_context_on_first_render():
+    """robosuite gives every env an offscreen GL context (~0.45 GB each in software EGL); a state-only env makes
+    one only when render() is first called, its frame equal to a camera env's, and a reset keeps it."""
+    state, pixels = CaddyGraspEnv("test", image_size=64), CaddyGraspEnv("test", obs_type="pixels_state", image_size=64)
+    state.reset(seed=5)
+    pixels.reset(seed=5)
+    assert state._rs.sim._render_context_offscreen is None
+    frame = state.render()
+    np.testing.assert_array_equal(frame, pixels.render())
+    state.reset(seed=5)
+    assert state._rs.sim._render_context_offscreen is not None
+    np.testing.assert_array_equal(state.render(), frame)
+    state.close()
+    pixels.close()
+
+
+def test_the_arena_is_sized_for_the_task_not_robosuites_default():
+    """64 MB of MuJoCo arena instead of robosuite's njmax/nconmax = 5000 (1.3 GB); an expert grasp fits easily."""
+    env = CaddyGraspEnv("train")
+    env.reset(seed=0)
+    expert = CaddyExpert(env, np.random.default_rng(0))
+    ok, _ = rollout(env, expert)
+    model, data = env._rs.sim.model._model, env._rs.sim.data._data
+    assert ok and model.narena == 64 * 2**20 and data.maxuse_arena < model.narena / 100
+    env.close()

@@ -189,6 +189,7 @@ class FrankaGymEnv(gym.Env):
             return None
         if "agentview_image" in self._raw:
             return self._raw["agentview_image"][::-1].copy()
+        self._rs.ensure_renderer()
         self._rs.make_render_current()
         return self._rs.sim.render(camera_name=CAMERAS["agentview"], width=self.image_size, height=self.image_size)[
             ::-1

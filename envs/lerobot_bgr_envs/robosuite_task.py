@@ -46,6 +46,12 @@ def joint_position_controller() -> dict:
 
 CONTROLLERS = {"ee": absolute_pose_controller, "joint": joint_position_controller}
 
+# MuJoCo's per-env arena (contacts, constraint rows, solver stack). robosuite's base.xml asks for njmax = nconmax
+# = 5000, which MuJoCo 3 turns into a 1.3 GB arena, about 0.45 GB of it touched at each reset: ~0.6 GB of memory
+# per env, so a batch of 8 envs held ~5 GB. The scripted experts' grasps use at most 0.11 MB of it (CaddyGrasp; 43
+# contacts, 140 constraint rows); 64 MB leaves a margin of more than 500x. Physics does not depend on it.
+ARENA_MEMORY = "64M"
+
 
 def make_cheap(model: ManipulationTask) -> None:
     """No multisample anti-aliasing and no reflections: ~4x cheaper offscreen frames (see docs/sim notes)."""
@@ -60,6 +66,17 @@ def make_cheap(model: ManipulationTask) -> None:
     quality.set("offsamples", "0")
     for material in model.root.iter("material"):
         material.set("reflectance", "0")
+
+
+def set_arena_memory(model: ManipulationTask, memory: str) -> None:
+    """Size MuJoCo's arena by ``<size memory=...>``, not robosuite's ``njmax`` / ``nconmax`` (see ARENA_MEMORY)."""
+    size = model.root.find("size")
+    if size is None:
+        size = model.root.makeelement("size", {})
+        model.root.insert(0, size)
+    for legacy in ("njmax", "nconmax"):
+        size.attrib.pop(legacy, None)
+    size.set("memory", memory)
 
 
 @dataclass
@@ -94,7 +111,8 @@ class FrankaTableTask(ManipulationEnv):
             initialization_noise=None,
             use_camera_obs=use_camera_obs,
             has_renderer=False,
-            has_offscreen_renderer=True,
+            # a GL context only where cameras are observed; render() makes one on first use (ensure_renderer)
+            has_offscreen_renderer=use_camera_obs,
             control_freq=20,
             ignore_done=True,
             hard_reset=False,
@@ -120,6 +138,7 @@ class FrankaTableTask(ManipulationEnv):
             mujoco_arena=arena, mujoco_robots=[r.robot_model for r in self.robots], mujoco_objects=objects
         )
         self._extend_model(self.model)
+        set_arena_memory(self.model, ARENA_MEMORY)
         if self.cheap_render:
             make_cheap(self.model)
 
@@ -127,6 +146,19 @@ class FrankaTableTask(ManipulationEnv):
         """Hook for extra bodies (the caddy's barrier)."""
 
     # ------------------------------------------------------------------------------------------ rendering
+    def ensure_renderer(self) -> None:
+        """Create the offscreen GL context on first use. robosuite makes one per env at start-up whenever it may
+        render; on a CPU machine (EGL in software) each holds about 0.45 GB, so a batch of 8 state-only envs used
+        ~4.8 GB where ~1.3 GB do without (measured; docs/results.md). Frames come from the same kind of context."""
+        if self.sim._render_context_offscreen is not None:
+            return
+        from robosuite.utils.binding_utils import MjRenderContextOffscreen
+
+        self.has_offscreen_renderer = True  # robosuite's resets now keep (and configure) it
+        ctx = MjRenderContextOffscreen(self.sim, device_id=self.render_gpu_device_id)  # registers itself with sim
+        ctx.vopt.geomgroup[0] = 1 if self.render_collision_mesh else 0
+        ctx.vopt.geomgroup[1] = 1 if self.render_visual_mesh else 0
+
     def make_render_current(self) -> None:
         """robosuite renders into whichever GL context is current; with several envs in one process (a
         SyncVectorEnv, tests) that is the last one created, and frames come out as garbage. Ours first."""
