@@ -50,7 +50,7 @@ CONTROLLERS = {"ee": absolute_pose_controller, "joint": joint_position_controlle
 # = 5000, which MuJoCo 3 turns into a 1.3 GB arena, about 0.45 GB of it touched at each reset: ~0.6 GB of memory
 # per env, so a batch of 8 envs held ~5 GB. The scripted experts' grasps use at most 0.11 MB of it (CaddyGrasp; 43
 # contacts, 140 constraint rows); 64 MB leaves a margin of more than 500x. Physics does not depend on it.
-ARENA_MEMORY = "64M"
+ARENA_MEMORY: str | None = "64M"  # None: robosuite's own sizing (benchmarks/env_memory.py's baseline)
 
 
 def make_cheap(model: ManipulationTask) -> None:
@@ -138,7 +138,8 @@ class FrankaTableTask(ManipulationEnv):
             mujoco_arena=arena, mujoco_robots=[r.robot_model for r in self.robots], mujoco_objects=objects
         )
         self._extend_model(self.model)
-        set_arena_memory(self.model, ARENA_MEMORY)
+        if ARENA_MEMORY is not None:
+            set_arena_memory(self.model, ARENA_MEMORY)
         if self.cheap_render:
             make_cheap(self.model)
 
