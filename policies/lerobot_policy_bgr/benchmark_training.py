@@ -11,8 +11,9 @@ from pathlib import Path
 
 from lerobot_policy_bgr.benchmark_presets import Preset
 
-# one DataLoader worker when there is a spare core: LeRobotDataset's delta-timestamp queries cost about as much
-# as a diffusion update on CPU (data_s 0.25 s vs updt_s 0.23 s per batch of 64), so they overlap
+# one DataLoader worker when there is a spare core: LeRobotDataset's delta-timestamp queries cost more than a
+# diffusion update on CPU; on 2 cores one worker trains 2.30x faster than none, two only 2.05x
+# (benchmarks/train_workers.py, docs/results.md)
 _TRAIN_WORKERS = 1 if (os.cpu_count() or 1) > 1 else 0
 
 
