@@ -82,6 +82,7 @@ def score(train: tuple[list, dict], test: tuple[list, dict], monitor: dict) -> d
         "delay_median": float(np.median(found)) if found else None,
         "value_after_failure": float(np.mean(after)) if after else None,
         "delays": delays,
+        "cut": false,  # per train success, in episode order: did the monitor fire (pairs settings per rollout)
     }
 
 

@@ -251,6 +251,7 @@ def test_failure_value_benchmark_scores_heads_on_the_same_rollouts(tmp_path):
     ]
     for r in rows:
         assert r["train_successes"] == 2 and r["false_trigger_rate"] == 0.5 and r["test_failing"] == 1
+        assert r["cut"] == [False, True]  # the steady success is spared, the one that dipped is cut
     paper, aware = rows
     assert aware["detected"] == 1 and aware["delays"][0] <= 5
     assert paper["delays"][0] is None or paper["delays"][0] > aware["delays"][0] + 5
