@@ -36,6 +36,7 @@ from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.monitor import env_index
+from lerobot_bgr.recovery import LocalRetries
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 
 OUTCOMES: tuple[str, ...] = ("home", "local", "budget", "blocked")
@@ -93,10 +94,7 @@ class ClosedLoopRecovery:
         for name, v in [("max_steps", max_steps), ("tracking_patience", tracking_patience), ("path", path_capacity)]:
             if v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
-        if local_retries < 0:
-            raise ValueError(f"local_retries must be >= 0, got {local_retries}")
-        if local_retries and not local_lift_height > 0:
-            raise ValueError(f"local_lift_height must be > 0, got {local_lift_height}")
+        self.local = LocalRetries(num_envs, local_retries, local_lift_height)
         if local_retries and space.lift_axis is None:
             raise ValueError(
                 f"local re-grasps lift along the action space's lift axis; {space.kind} actions here have none "
@@ -123,8 +121,6 @@ class ClosedLoopRecovery:
         self.tolerance, self.rotation_tolerance = float(tolerance), float(rotation_tolerance)
         self.max_steps, self.max_tracking_error = max_steps, float(max_tracking_error)
         self.tracking_patience = tracking_patience
-        self.local_retries, self.local_lift_height = int(local_retries), float(local_lift_height)
-        self._local_left = torch.full((num_envs,), self.local_retries, dtype=torch.long)
         self._local = torch.zeros(num_envs, dtype=torch.bool)  # is the current recovery a local re-grasp
         self._goal = torch.zeros(num_envs, p)  # where the current recovery ends: home, or above the failure
 
@@ -179,11 +175,10 @@ class ClosedLoopRecovery:
         rot = sp.observed_rotation(state)
         if rot is None and sp.rotation is not None:
             rot = hold[:, sp.rotation[0] : sp.rotation[1]]
+        self._local[ids] = self.local.take(ids)
         for j, e in enumerate(ids.tolist()):
-            local = bool(self._local_left[e] > 0)
-            self._local[e] = local
-            self._local_left[e] = self._local_left[e] - 1 if local else self.local_retries
-            self._waypoints[e] = self._retreat_path(e, pos[j], self.local_lift_height if local else None)
+            local = bool(self._local[e])
+            self._waypoints[e] = self._retreat_path(e, pos[j], self.local.lift_height if local else None)
             if torch.isnan(self.home[e]).any():  # never tracked: recover to where the robot is, lifted
                 self.home[e] = self._waypoints[e][-1] if len(self._waypoints[e]) else pos[j]
             self._goal[e] = self._waypoints[e][-1] if local else self.home[e]
@@ -321,7 +316,7 @@ class ClosedLoopRecovery:
         local re-grasps left)."""
         ids = env_index(env_ids, self.num_envs, self._phase.device)
         self._phase[ids] = _IDLE
-        self._local_left[ids] = self.local_retries
+        self.local.reset(ids)
         self._path_len[ids] = 0
         if not self._fixed_home:
             self.home[ids] = float("nan")

@@ -17,6 +17,28 @@ from lerobot_bgr.monitor import env_index
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 
 
+class LocalRetries:
+    """Which recoveries are local re-grasps (beyond the paper): after each full recovery the next ``n`` are, per
+    env; a new episode (:meth:`reset`) starts with ``n`` again. ``n = 0``: none, the paper's."""
+
+    def __init__(self, num_envs: int, n: int, lift_height: float) -> None:
+        if n < 0:
+            raise ValueError(f"local_retries must be >= 0, got {n}")
+        if n and not lift_height > 0:
+            raise ValueError(f"local_lift_height must be > 0, got {lift_height}")
+        self.n, self.lift_height = int(n), float(lift_height)
+        self._left = torch.full((num_envs,), self.n, dtype=torch.long)
+
+    def take(self, ids: Tensor) -> Tensor:
+        """``[len(ids)]`` bool: is the recovery starting now for each listed env a local one."""
+        local = self._left[ids] > 0
+        self._left[ids] = torch.where(local, self._left[ids] - 1, self.n)
+        return local
+
+    def reset(self, ids: Tensor) -> None:
+        self._left[ids] = self.n
+
+
 @dataclass(frozen=True)
 class ActionLayout:
     """Where the parts of an absolute end-effector action live: ``[pos(3), rotvec(3), gripper]`` by default.
@@ -75,10 +97,6 @@ class RetractRecovery:
         local_retries: int = 0,
         local_lift_height: float = 0.05,
     ) -> None:
-        if local_retries < 0:
-            raise ValueError(f"local_retries must be >= 0, got {local_retries}")
-        if local_retries and not local_lift_height > 0:
-            raise ValueError(f"local_lift_height must be > 0, got {local_lift_height}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         for name, value in [("open_steps", open_steps), ("settle_steps", settle_steps)]:
@@ -105,11 +123,9 @@ class RetractRecovery:
         self.open_steps, self.lift_steps = open_steps, lift_steps
         self.home_steps, self.settle_steps = home_steps, settle_steps
         self.max_len = open_steps + lift_steps + home_steps + settle_steps
-        if local_retries and (layout or ActionLayout()).lift_axis is None:
+        self.local = LocalRetries(num_envs, local_retries, local_lift_height)
+        if local_retries and self.layout.lift_axis is None:
             raise ValueError("local re-grasps lift along the lift axis; this action layout has none")
-        self.local_retries, self.local_lift_height = int(local_retries), float(local_lift_height)
-        self._local_left = torch.full((num_envs,), self.local_retries, dtype=torch.long)
-        self.last_was_local = torch.zeros(num_envs, dtype=torch.bool)
         self._plan = torch.zeros(num_envs, self.max_len, self.layout.action_dim)
         self._length = torch.zeros(num_envs, dtype=torch.long)
         self._cursor = torch.zeros(num_envs, dtype=torch.long)
@@ -148,12 +164,10 @@ class RetractRecovery:
             else torch.as_tensor(gripper_closed, dtype=torch.bool).reshape(n)
         )
 
-        local = self._local_left[ids] > 0
-        self._local_left[ids] = torch.where(local, self._local_left[ids] - 1, self.local_retries)
-        self.last_was_local[ids] = local
+        local = self.local.take(ids)
         lifted = eef_pos.clone()
         if self.layout.lift_axis is not None:
-            lifted[:, self.layout.lift_axis] += torch.where(local, self.local_lift_height, self.lift_height)
+            lifted[:, self.layout.lift_axis] += torch.where(local, self.local.lift_height, self.lift_height)
         home = lifted if self.home_position is None else self.home_position.expand(n, pdim).clone()
         home[local] = lifted[local]  # a local re-grasp ends over the failure
 
@@ -213,7 +227,7 @@ class RetractRecovery:
         ids = env_index(env_ids, self.num_envs, self._plan.device)
         self._length[ids] = 0
         self._cursor[ids] = 0
-        self._local_left[ids] = self.local_retries
+        self.local.reset(ids)
 
 
 class IntervalRecovery:
