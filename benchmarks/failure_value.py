@@ -35,28 +35,7 @@ from lerobot_bgr.calibration import first_trigger
 from lerobot_bgr.progress import bin_centers
 from lerobot_policy_bgr.benchmark_presets import TASKS
 from lerobot_policy_bgr.benchmark_stats import sign_test
-from lerobot_policy_bgr.value_report import load_value_head, predict_episodes
-
-
-def load_rollouts(folder: Path) -> tuple[object, dict]:
-    """The rollouts dataset ``record-rollouts`` wrote and its outcomes (episode ``i`` is seed ``seeds[i]``)."""
-    from lerobot.datasets import LeRobotDataset
-
-    from lerobot_bgr_envs.recording import video_backend
-
-    outcomes = json.loads((folder / "outcomes.json").read_text())
-    ds = LeRobotDataset(f"local/{folder.name}", root=folder / "rollouts", video_backend=video_backend())
-    if ds.meta.total_episodes != len(outcomes["seeds"]):
-        raise ValueError(f"{folder}: {ds.meta.total_episodes} episodes for {len(outcomes['seeds'])} seeds")
-    return ds, outcomes
-
-
-def traces(value: Path, ds) -> tuple[list[torch.Tensor], float]:
-    """``[T, B]`` value distributions of each episode (in episode order) and the head's own demo rate."""
-    policy, pre = load_value_head(value)
-    with torch.no_grad():
-        eps = predict_episodes(policy, pre, ds)
-    return [eps[i].probs for i in sorted(eps)], policy.config.expected_progress_per_step
+from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
 
 
 def score(train: tuple[list, dict], test: tuple[list, dict], monitor: dict) -> dict:
@@ -165,8 +144,8 @@ def main() -> None:
     data = {split: load_rollouts(folder) for split, folder in (("train", args.train), ("test", args.test))}
     scored, ref = {}, None
     for name, path in heads.items():
-        tr, rate = traces(Path(path), data["train"][0])
-        te, _ = traces(Path(path), data["test"][0])
+        tr, rate = rollout_traces(Path(path), data["train"][0])
+        te, _ = rollout_traces(Path(path), data["test"][0])
         scored[name] = (tr, te, rate)
         ref = ref or (name, rate)
         if args.save_traces is not None:

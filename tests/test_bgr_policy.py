@@ -178,6 +178,40 @@ def test_calibrate_cli_writes_the_ratio_it_prints(ckpts, tmp_path, capsys):
     assert "--policy.progress_ratio=1.000" in capsys.readouterr().out
 
 
+def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ckpts, tmp_path):
+    """``calibrate --rollouts``: the value head read over recorded frames gives the traces the live calibration
+    records on the same start states, and the record's scores are those traces' (successes from outcomes.json)."""
+    from lerobot_bgr.calibration import min_progress_ratio
+    from lerobot_policy_bgr import calibrate, rollouts
+    from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+
+    base, value = map(str, ckpts)
+    folder = tmp_path / "rollouts"
+    rollouts.record_rollouts(base, value, "bgr_point", folder, episodes=3, seed=5, horizon=10, batch_size=2)
+    recorded, _ = rollouts.rollout_traces(value, rollouts.load_rollouts(folder)[0])
+    policy, pre, post = make_bgr_policy("bgr_point", "train", base, value, "base", {"record_values": True})
+    live: list = []
+    torch.manual_seed(0)  # as record_rollouts
+    evaluate(policy, pre, post, make_env_fn("bgr_point", "train"), [5, 6, 7], horizon=10, batch_size=2,
+             value_traces=live)  # fmt: skip
+    assert [t.shape[0] for t in recorded] == [t.shape[0] for t in live] == [10, 10, 10]
+    for a, b in zip(recorded, live, strict=True):
+        torch.testing.assert_close(a, b.double(), atol=1e-5, rtol=1e-4)
+    # random weights never succeed: say they all did, so every trace sets the ratio
+    outcomes = json.loads((folder / "outcomes.json").read_text())
+    (folder / "outcomes.json").write_text(json.dumps(outcomes | {"success": [True] * 3}))
+    record = calibrate.calibrate_from_rollouts(base, value, "bgr_point", folder, tmp_path / "cal.json", n_std=1.0)
+    rate, k = record["expected_progress_per_step"], record["k"]
+    expected = [min_progress_ratio(t.double(), k, 1.0, rate) for t in live]
+    assert record["seeds"] == [5, 6, 7] and record["n_std"] == 1.0 and record["rollouts"] == str(folder)
+    np.testing.assert_allclose(record["per_rollout_min_ratio"], expected, rtol=1e-4, atol=1e-6)
+    assert json.loads((tmp_path / "cal.json").read_text()) == json.loads(json.dumps(record))
+    # rollouts on another variant are refused, naming it
+    (folder / "outcomes.json").write_text(json.dumps(outcomes | {"variant": "test"}))
+    with pytest.raises(ValueError, match="bgr_point/test: calibrate on bgr_point/train"):
+        calibrate.calibrate_from_rollouts(base, value, "bgr_point", folder, tmp_path / "cal2.json")
+
+
 def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     policy, _, _ = make_bgr(*ckpts, mode="bgr_no_skew", num_samples=3)
     policy.save_pretrained(tmp_path / "bgr")

@@ -1,7 +1,10 @@
 """``lerobot-bgr calibrate``: pick ``progress_ratio`` for a trained base + value head from base rollouts.
 
 The bare base policy runs on the env's ``train`` variant with the value head read at every step; the
-successful rollouts set the ratio (:func:`lerobot_bgr.calibration.calibrate_progress_ratio`). Use the printed
+successful rollouts set the ratio (:func:`lerobot_bgr.calibration.calibrate_progress_ratio`, or with
+``--target-false-trigger-rate`` the split-conformal rule). ``--rollouts`` calibrates from base rollouts recorded
+before (``lerobot-bgr record-rollouts`` on ``train``) instead of rolling out again: on a robot, rollouts are
+the expensive part, and one recording serves every value head and monitor setting. Use the printed
 value with ``lerobot-eval --policy.type=bgr ... --policy.progress_ratio=<ratio>``. This is a departure from the
 paper, which compares with the experts' pace (ratio 1); see the README's "Choices the paper leaves open".
 """
@@ -13,6 +16,7 @@ import contextlib
 import io
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,6 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="instead: the split-conformal ratio under which a new successful attempt is cut with chance <= this "
         "(needs >= 1/rate - 1 successful rollouts; --quantile is then unused)",
+    )
+    parser.add_argument(
+        "--rollouts",
+        type=Path,
+        default=None,
+        help="calibrate from a record-rollouts output of this --base on --env's train variant instead of new "
+        "rollouts (--episodes, --seed, --horizon are then its own)",
     )
     parser.add_argument("--batch-size", type=int, default=8)
 
@@ -80,7 +91,13 @@ def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=
 
 
 def run(args: argparse.Namespace) -> dict:
-    """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate`."""
+    """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
+    :func:`calibrate_from_rollouts`)."""
+    if args.rollouts is not None:
+        return calibrate_from_rollouts(
+            args.base, args.value, args.env, args.rollouts, args.out, k=args.k, n_std=args.n_std,
+            quantile=args.quantile, margin=args.margin, target_false_trigger_rate=args.target_false_trigger_rate,
+        )  # fmt: skip
     return calibrate(
         args.base,
         args.value,
@@ -145,11 +162,61 @@ def calibrate(
         target_rate=target_false_trigger_rate,
     )  # fmt: skip
     record |= {"base": base, "value": value, "env": env}
+    return write_record(record, out)
+
+
+def write_record(record: dict, out: Path) -> dict:
+    """Write a calibration ``record`` to ``out`` (JSON) and say what it chose and how to use it."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=1))
     why = record.get(
-        "reason", f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(seeds)}"
+        "reason", f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(record['seeds'])}"
     )
     print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {out}")
     print(f"evaluate with: lerobot-eval --policy.type=bgr ... --policy.progress_ratio={record['progress_ratio']:.3f}")
     return record
+
+
+def calibrate_from_rollouts(
+    base: str,
+    value: str,
+    env: str,
+    rollouts: Path,
+    out: Path,
+    *,
+    k: int | None = None,
+    n_std: float | None = None,
+    quantile: float = 0.0,
+    margin: float = 0.9,
+    target_false_trigger_rate: float | None = None,
+) -> dict:
+    """As :func:`calibrate`, from base rollouts recorded before (a :func:`~lerobot_policy_bgr.rollouts.record_rollouts`
+    output of ``base`` on ``env``'s ``train`` variant): the ``value`` head is read over their frames, which are
+    the observations it reads online, so the traces are those a live calibration would record. Rollouts on
+    another env or variant are refused (on ``test`` they would show the monitor the perturbation it is judged
+    on)."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from lerobot_policy_bgr.factory import make_bgr_policy, trained_obs
+    from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
+
+    dataset, outcomes = load_rollouts(Path(rollouts))
+    if outcomes.get("env") != env or outcomes.get("variant") != "train":
+        raise ValueError(
+            f"{rollouts} holds rollouts on {outcomes.get('env')}/{outcomes.get('variant')}: calibrate on {env}/train"
+        )
+    obs = trained_obs(PreTrainedConfig.from_pretrained(base))
+    monitor = {name: v for name, v in (("k", k), ("n_std", n_std)) if v is not None}
+    with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
+        policy, _, _ = make_bgr_policy(env, "train", base, value, "base", monitor, **obs)
+    kwargs = policy.monitor_kwargs()
+    _rate(kwargs)
+    traces, _ = rollout_traces(Path(value), dataset)
+    episodes = [
+        SimpleNamespace(seed=s, success=ok) for s, ok in zip(outcomes["seeds"], outcomes["success"], strict=True)
+    ]
+    record = calibration_record(
+        episodes, traces, kwargs, quantile=quantile, margin=margin, target_rate=target_false_trigger_rate
+    )
+    record |= {"base": base, "value": value, "env": env, "rollouts": str(rollouts)}
+    return write_record(record, out)

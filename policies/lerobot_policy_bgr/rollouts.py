@@ -159,3 +159,33 @@ def merge_demos_and_rollouts(demos: Path, rollouts: Path, out: Path) -> Path:
         merge_datasets([source, roll], output_repo_id=f"local/{out.name}", output_dir=out)
     shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+def load_rollouts(folder: Path) -> tuple[object, dict]:
+    """A :func:`record_rollouts` output: its LeRobotDataset and its ``outcomes.json`` (episode ``i`` is start
+    state ``seeds[i]``)."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_bgr_envs.recording import video_backend
+
+    folder = Path(folder)
+    if not (folder / "outcomes.json").is_file() or not (folder / "rollouts" / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"{folder} is not a record-rollouts output (outcomes.json and rollouts/)")
+    outcomes = json.loads((folder / "outcomes.json").read_text())
+    ds = LeRobotDataset(f"local/{folder.name}", root=folder / "rollouts", video_backend=video_backend())
+    if ds.meta.total_episodes != len(outcomes["seeds"]):
+        raise ValueError(f"{folder}: {ds.meta.total_episodes} episodes for {len(outcomes['seeds'])} seeds")
+    return ds, outcomes
+
+
+def rollout_traces(value: Path, dataset) -> tuple[list, float | None]:
+    """The ``bgr_value`` head at ``value`` read over every frame of a rollouts ``dataset``: one ``[T, B]``
+    distribution per episode (in episode order, as the policy reads them online) and the head's demo rate."""
+    import torch
+
+    from lerobot_policy_bgr.value_report import load_value_head, predict_episodes
+
+    policy, pre = load_value_head(Path(value))
+    with torch.no_grad():
+        eps = predict_episodes(policy, pre, dataset)
+    return [eps[i].probs for i in sorted(eps)], policy.config.expected_progress_per_step
