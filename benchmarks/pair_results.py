@@ -3,7 +3,8 @@ of each pair solved, and the exact sign test on those.
 
 An ablation pairs every variant with its first; a variant measured later (a new option, a new head) on the same
 checkpoints, env variant and start states is paired here with any variant of an earlier run, without rerunning
-it. Runs on other start states or checkpoints are refused (``matched_pairs``)::
+it. Runs on other start states or checkpoints are refused (``matched_pairs``); ``a.json+b.json:name`` joins a
+variant's runs on disjoint start states::
 
     python benchmarks/pair_results.py --ref benchmarks/results/ablation/caddy_test_base.json:base \\
         benchmarks/results/ablation/caddy_test_value_heads_skew.json:aware new.json:aware_local
@@ -21,15 +22,31 @@ from lerobot_policy_bgr.benchmark_stats import matched_pairs
 
 
 def load_variant(spec: str) -> tuple[str, dict, list[list[dict]]]:
-    """``file.json:variant`` -> (label, the run's header, that variant's episodes ``[model][episode]``)."""
-    path, sep, name = spec.rpartition(":")
-    if not sep or not path:
-        raise ValueError(f"{spec!r}: expected <ablation json>:<variant name>")
-    run = json.loads(Path(path).read_text())
-    if name not in run.get("episodes", {}):
-        raise ValueError(f"{path} has no variant {name!r} (it has: {', '.join(run.get('episodes', {}))})")
-    header = {k: run.get(k) for k in ("env", "preset", "model_seeds")}
-    return name, header, run["episodes"][name]
+    """``file.json:variant`` -> (label, the run's header, that variant's episodes ``[model][episode]``).
+
+    ``a.json+b.json:variant`` joins one variant's runs on disjoint start states (e.g. 400000-400031 and
+    400032-400063) into one; they must agree in env, preset, model seeds and the variant's settings."""
+    paths, sep, name = spec.rpartition(":")
+    if not sep or not paths:
+        raise ValueError(f"{spec!r}: expected <ablation json>[+<ablation json>...]:<variant name>")
+    header, variant, joined = None, None, None
+    for path in paths.split("+"):
+        run = json.loads(Path(path).read_text())
+        if name not in run.get("episodes", {}):
+            raise ValueError(f"{path} has no variant {name!r} (it has: {', '.join(run.get('episodes', {}))})")
+        head = {k: run.get(k) for k in ("env", "preset", "model_seeds")}
+        settings = run.get("variants", {}).get(name)
+        eps = run["episodes"][name]
+        if joined is None:
+            header, variant, joined = head, settings, [list(model) for model in eps]
+            continue
+        if head != header or settings != variant:
+            raise ValueError(f"{path}: {name!r} differs from the first part in env, preset, models or settings")
+        for have, more in zip(joined, eps, strict=True):
+            if overlap := {e["seed"] for e in have} & {e["seed"] for e in more}:
+                raise ValueError(f"{path}: start states {sorted(overlap)} are already in an earlier part")
+            have.extend(more)
+    return name, header, joined
 
 
 def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
@@ -43,7 +60,7 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
         flat = [e for model in eps for e in model]
         row = {
             "variant": name,
-            "source": spec.rpartition(":")[0],
+            "source": spec.rpartition(":")[0].split("+"),
             "success": float(np.mean([e["success"] for e in flat])),
             "recoveries": float(np.mean([e["recoveries"] for e in flat])),
             "episodes": len(flat),

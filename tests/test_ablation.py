@@ -94,3 +94,21 @@ def test_variants_of_separate_runs_pair_by_start_state(tmp_path):
         pair_table(ref, [_run(tmp_path, "train", "bgr_caddy/train", [True] * 4)])
     with pytest.raises(ValueError, match="has no variant 'nope'"):
         pair_table(ref.rpartition(":")[0] + ":nope", [new])
+
+
+def test_runs_on_disjoint_start_states_join_into_one_variant(tmp_path):
+    """``a.json+b.json:name``: two 2-state runs of a variant pair with a 4-state run as one."""
+    pair_table = load_script("pair_results").pair_table
+    ref = _run(tmp_path, "base", "bgr_caddy/test", [True, False, False, True])
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    first = _run(tmp_path / "a", "bgr", "bgr_caddy/test", [False, True], seeds=(7, 8))
+    second = _run(tmp_path / "b", "bgr", "bgr_caddy/test", [True, True], seeds=(9, 10))
+    joined = first.rpartition(":")[0] + "+" + second
+    rows, _ = pair_table(ref, [joined])
+    assert rows[1]["episodes"] == 4 and rows[1]["success"] == 0.75
+    assert rows[1]["vs_ref"]["only_a"] == [[0, 8], [0, 9]] and rows[1]["vs_ref"]["only_b"] == [[0, 7]]
+    with pytest.raises(ValueError, match=r"start states \[7, 8\] are already in an earlier part"):
+        pair_table(ref, [first.rpartition(":")[0] + "+" + first])
+    other = _run(tmp_path, "bgr", "bgr_caddy/train", [True, True], seeds=(9, 10))
+    with pytest.raises(ValueError, match="differs from the first part"):
+        pair_table(ref, [first.rpartition(":")[0] + "+" + other])
