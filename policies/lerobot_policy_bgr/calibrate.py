@@ -169,9 +169,13 @@ def write_record(record: dict, out: Path) -> dict:
     """Write a calibration ``record`` to ``out`` (JSON) and say what it chose and how to use it."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=1))
-    why = record.get(
-        "reason", f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(record['seeds'])}"
-    )
+    if "reason" in record:
+        why = record["reason"]
+    elif record.get("target_false_trigger_rate") is not None:  # conformal: quantile holds the certified bound
+        why = (f"split-conformal on {record['n_rollouts']} successful rollouts of {len(record['seeds'])}: a new "
+               f"successful attempt is cut with chance <= {record['quantile']:.3f}")  # fmt: skip
+    else:
+        why = f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(record['seeds'])}"
     print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {out}")
     print(f"evaluate with: lerobot-eval --policy.type=bgr ... --policy.progress_ratio={record['progress_ratio']:.3f}")
     return record
