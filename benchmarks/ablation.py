@@ -13,7 +13,8 @@ A variant is ``name=method`` or ``name=method:field=value;field=value`` (``skew.
 field; values are parsed as JSON where they can be, else kept as text; ``value_policy_path=<dir>`` runs the variant
 with another value head on the same base). ``--bench`` is a ``lerobot-bgr
 benchmark`` output directory (or one with its ``models/`` layout); the calibrated ratio is read from its
-``results.json``, or from ``--calibration``.
+``results.json``, or from ``--calibration``: another benchmark's ``results.json`` or a ``lerobot-bgr calibrate``
+record (one model). A variant's own ``progress_ratio`` wins over either.
 """
 
 from __future__ import annotations
@@ -57,11 +58,25 @@ def parse_variant(text: str) -> tuple[str, str, dict]:
     return name, method, overrides
 
 
+def calibrated_ratio(record: dict, env: str, model: int) -> float | None:
+    """The ``progress_ratio`` ``record`` gives ``env``'s model ``model``: a benchmark ``results.json``
+    (``calibration[env][model]``) or a ``lerobot-bgr calibrate`` record (its env, any single model); None if
+    the record has none for them."""
+    if "progress_ratio" in record and "calibration" not in record:  # a calibrate record
+        if record.get("env") != env:
+            raise ValueError(f"the calibration record is for {record.get('env')!r}, not {env!r}")
+        return float(record["progress_ratio"])
+    return record.get("calibration", {}).get(env, {}).get(str(model), {}).get("progress_ratio")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--bench", type=Path, required=True, help="a benchmark output directory (its models/)")
     p.add_argument("--preset", default=None, help="the preset the models were trained with (default: results.json's)")
-    p.add_argument("--calibration", type=Path, default=None, help="a results.json with the calibrated ratio")
+    p.add_argument(
+        "--calibration", type=Path, default=None,
+        help="a results.json or a lerobot-bgr calibrate record with the calibrated ratio",
+    )  # fmt: skip
     p.add_argument("--env", required=True)
     p.add_argument("--variant", required=True)
     p.add_argument(
@@ -92,7 +107,10 @@ def main() -> None:
         ckpts = trained_checkpoints(args.bench, args.env, model)
         if missing := [str(c) for c in ckpts if not c.is_dir()]:
             raise SystemExit(f"missing checkpoints: {missing}")
-        ratio = bench.get("calibration", {}).get(args.env, {}).get(str(model), {}).get("progress_ratio")
+        try:
+            ratio = calibrated_ratio(bench, args.env, model)
+        except ValueError as e:
+            raise SystemExit(f"--calibration {cal_path}: {e}") from None
         for i, (_, method, over) in enumerate(variants):
             over = ({"progress_ratio": ratio} if method.startswith("bgr") and ratio is not None else {}) | over
             base, value = ckpts

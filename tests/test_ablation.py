@@ -37,6 +37,18 @@ def test_a_variant_names_a_method_and_nested_overrides():
         parse("bgr")
 
 
+def test_the_calibrated_ratio_comes_from_a_benchmark_or_a_calibrate_record():
+    ratio = load_ablation().calibrated_ratio
+    bench = {"calibration": {"bgr_caddy": {"0": {"progress_ratio": 0.4}}}, "preset": "quick"}
+    assert ratio(bench, "bgr_caddy", 0) == 0.4
+    assert ratio(bench, "bgr_caddy", 1) is None and ratio(bench, "bgr_objectlift", 0) is None
+    record = {"env": "bgr_objectlift", "progress_ratio": 0.595, "target_false_trigger_rate": 0.2}
+    assert ratio(record, "bgr_objectlift", 0) == 0.595
+    with pytest.raises(ValueError, match="is for 'bgr_objectlift', not 'bgr_caddy'"):
+        ratio(record, "bgr_caddy", 0)
+    assert ratio({}, "bgr_caddy", 0) is None
+
+
 @pytest.mark.slow
 def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
     from lerobot_policy_bgr.benchmark_presets import PRESETS
