@@ -63,6 +63,8 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
             "source": spec.rpartition(":")[0].split("+"),
             "success": float(np.mean([e["success"] for e in flat])),
             "recoveries": float(np.mean([e["recoveries"] for e in flat])),
+            # solved without a recovery: the first attempt, which a monitor that spares good attempts leaves alone
+            "first_attempt_successes": sum(bool(e["success"]) and e["recoveries"] == 0 for e in flat),
             "episodes": len(flat),
         }
         if spec != ref:
@@ -71,13 +73,14 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
     lines = [
         f"{ref_head['env']}, paired with `{ref_name}` by start state",
         "",
-        f"| variant | success | only it | only {ref_name} | sign test p | recoveries |",
-        "|---|---|---|---|---|---|",
+        f"| variant | success | only it | only {ref_name} | sign test p | recoveries | solved on the first attempt |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pr = r.get("vs_ref")
         pair = f"{len(pr['only_a'])} | {len(pr['only_b'])} | {pr['sign_test_p']:.3f}" if pr else "– | – | –"
-        lines.append(f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} |")
+        first = f"{r['first_attempt_successes']} / {r['episodes']}"
+        lines.append(f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} | {first} |")
     return rows, "\n".join(lines)
 
 

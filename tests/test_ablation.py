@@ -83,8 +83,9 @@ def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
     assert proc.returncode != 0 and "is not a directory" in proc.stderr
 
 
-def _run(tmp_path, name, env, successes, seeds=(7, 8, 9, 10)):
-    eps = [[{"seed": s, "success": ok, "recoveries": 1} for s, ok in zip(seeds, successes, strict=True)]]
+def _run(tmp_path, name, env, successes, seeds=(7, 8, 9, 10), recoveries=None):
+    recoveries = recoveries or [1] * len(seeds)
+    eps = [[{"seed": s, "success": ok, "recoveries": r} for s, ok, r in zip(seeds, successes, recoveries, strict=True)]]
     path = tmp_path / f"{name}.json"
     path.write_text(json.dumps({"env": env, "preset": "quick", "model_seeds": [0], "episodes": {name: eps}}))
     return f"{path}:{name}"
@@ -99,7 +100,7 @@ def test_variants_of_separate_runs_pair_by_start_state(tmp_path):
     assert [r["variant"] for r in rows] == ["aware", "aware_local"] and rows[1]["success"] == 0.75
     pr = rows[1]["vs_ref"]
     assert pr["only_a"] == [[0, 8], [0, 9]] and pr["only_b"] == [[0, 10]] and pr["sign_test_p"] == 1.0
-    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 |" in table
+    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 | 0 / 4 |" in table  # every episode recovered once
     with pytest.raises(ValueError, match="not run on the same models and start states"):
         pair_table(ref, [_run(tmp_path, "other_seeds", "bgr_caddy/test", [True] * 4, seeds=(1, 2, 3, 4))])
     with pytest.raises(ValueError, match="is on bgr_caddy/train"):
@@ -113,11 +114,12 @@ def test_runs_on_disjoint_start_states_join_into_one_variant(tmp_path):
     pair_table = load_script("pair_results").pair_table
     ref = _run(tmp_path, "base", "bgr_caddy/test", [True, False, False, True])
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
-    first = _run(tmp_path / "a", "bgr", "bgr_caddy/test", [False, True], seeds=(7, 8))
-    second = _run(tmp_path / "b", "bgr", "bgr_caddy/test", [True, True], seeds=(9, 10))
+    first = _run(tmp_path / "a", "bgr", "bgr_caddy/test", [False, True], seeds=(7, 8), recoveries=[0, 0])
+    second = _run(tmp_path / "b", "bgr", "bgr_caddy/test", [True, True], seeds=(9, 10), recoveries=[2, 0])
     joined = first.rpartition(":")[0] + "+" + second
     rows, _ = pair_table(ref, [joined])
     assert rows[1]["episodes"] == 4 and rows[1]["success"] == 0.75
+    assert rows[1]["first_attempt_successes"] == 2  # seeds 8 and 10: solved with no recovery
     assert rows[1]["vs_ref"]["only_a"] == [[0, 8], [0, 9]] and rows[1]["vs_ref"]["only_b"] == [[0, 7]]
     with pytest.raises(ValueError, match=r"start states \[7, 8\] are already in an earlier part"):
         pair_table(ref, [first.rpartition(":")[0] + "+" + first])
