@@ -65,6 +65,9 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
             "recoveries": float(np.mean([e["recoveries"] for e in flat])),
             # solved without a recovery: the first attempt, which a monitor that spares good attempts leaves alone
             "first_attempt_successes": sum(bool(e["success"]) and e["recoveries"] == 0 for e in flat),
+            # what the retries bought: episodes solved after at least one recovery, against all recoveries made
+            "successes_after_a_recovery": sum(bool(e["success"]) and e["recoveries"] > 0 for e in flat),
+            "recoveries_total": int(sum(e["recoveries"] for e in flat)),
             "episodes": len(flat),
         }
         if spec != ref:
@@ -73,14 +76,16 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
     lines = [
         f"{ref_head['env']}, paired with `{ref_name}` by start state",
         "",
-        f"| variant | success | only it | only {ref_name} | sign test p | recoveries | solved on the first attempt |",
-        "|---|---|---|---|---|---|---|",
+        f"| variant | success | only it | only {ref_name} | sign test p | recoveries | solved on the first attempt "
+        "| solved after a recovery / recoveries |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pr = r.get("vs_ref")
         pair = f"{len(pr['only_a'])} | {len(pr['only_b'])} | {pr['sign_test_p']:.3f}" if pr else "– | – | –"
         first = f"{r['first_attempt_successes']} / {r['episodes']}"
-        lines.append(f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} | {first} |")
+        retries = f"{r['successes_after_a_recovery']} / {r['recoveries_total']}"
+        lines.append(f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} | {first} | {retries} |")
     return rows, "\n".join(lines)
 
 

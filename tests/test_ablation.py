@@ -100,7 +100,7 @@ def test_variants_of_separate_runs_pair_by_start_state(tmp_path):
     assert [r["variant"] for r in rows] == ["aware", "aware_local"] and rows[1]["success"] == 0.75
     pr = rows[1]["vs_ref"]
     assert pr["only_a"] == [[0, 8], [0, 9]] and pr["only_b"] == [[0, 10]] and pr["sign_test_p"] == 1.0
-    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 | 0 / 4 |" in table  # every episode recovered once
+    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 | 0 / 4 | 3 / 4 |" in table  # every episode recovered once
     with pytest.raises(ValueError, match="not run on the same models and start states"):
         pair_table(ref, [_run(tmp_path, "other_seeds", "bgr_caddy/test", [True] * 4, seeds=(1, 2, 3, 4))])
     with pytest.raises(ValueError, match="is on bgr_caddy/train"):
@@ -120,6 +120,7 @@ def test_runs_on_disjoint_start_states_join_into_one_variant(tmp_path):
     rows, _ = pair_table(ref, [joined])
     assert rows[1]["episodes"] == 4 and rows[1]["success"] == 0.75
     assert rows[1]["first_attempt_successes"] == 2  # seeds 8 and 10: solved with no recovery
+    assert rows[1]["successes_after_a_recovery"] == 1 and rows[1]["recoveries_total"] == 2  # seed 9
     assert rows[1]["vs_ref"]["only_a"] == [[0, 8], [0, 9]] and rows[1]["vs_ref"]["only_b"] == [[0, 7]]
     with pytest.raises(ValueError, match=r"start states \[7, 8\] are already in an earlier part"):
         pair_table(ref, [first.rpartition(":")[0] + "+" + first])
