@@ -6,7 +6,7 @@ successful rollouts set the ratio (:func:`lerobot_bgr.calibration.calibrate_prog
 before (``lerobot-bgr record-rollouts`` on ``train``) instead of rolling out again: on a robot, rollouts are
 the expensive part, and one recording serves every value head and monitor setting. Use the printed
 value with ``lerobot-eval --policy.type=bgr ... --policy.progress_ratio=<ratio>``. This is a departure from the
-paper, which compares with the experts' pace (ratio 1); see the README's "Choices the paper leaves open".
+paper, which compares with the experts' pace (ratio 1); see docs/method.md, "Choices the paper leaves open".
 """
 
 from __future__ import annotations
