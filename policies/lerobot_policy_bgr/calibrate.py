@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="calibrate from a record-rollouts output of this --base on --env's train variant instead of new "
-        "rollouts (--episodes, --seed, --horizon are then its own)",
+        "rollouts (the recording fixes --episodes, --seed and --horizon: giving them is refused)",
     )
     parser.add_argument("--batch-size", type=int, default=8)
 
@@ -94,6 +94,10 @@ def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
     :func:`calibrate_from_rollouts`)."""
     if args.rollouts is not None:
+        given = [f for f, v, default in (("--episodes", args.episodes, 32), ("--seed", args.seed, 200_000),
+                                         ("--horizon", args.horizon, None)) if v != default]  # fmt: skip
+        if given:  # the recording fixed them: refuse rather than ignore them
+            raise SystemExit(f"--rollouts uses the recording's own episodes: drop {', '.join(given)}")
         return calibrate_from_rollouts(
             args.base, args.value, args.env, args.rollouts, args.out, k=args.k, n_std=args.n_std,
             quantile=args.quantile, margin=args.margin, target_false_trigger_rate=args.target_false_trigger_rate,
