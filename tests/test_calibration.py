@@ -140,6 +140,28 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
     assert few["progress_ratio"] == 1.0 and "it needs at least 9" in few["reason"]
 
 
+def test_benchmark_calibration_falls_back_to_the_quantile_rule_and_says_why():
+    from lerobot_policy_bgr.benchmark import benchmark_calibration
+    from lerobot_policy_bgr.evaluate import EpisodeOutcome
+
+    fast, slow = rollout([0.8] * 100), rollout([0.5] * 150)
+    outcomes = [EpisodeOutcome(seed=s, success=True, steps=150, policy_steps=150, recoveries=0) for s in range(9)]
+    monitor = {"k": 20, "n_std": 2.0, "expected_progress_per_step": RATE}
+    traces = [slow] + [fast] * 8
+    # 9 successes certify 0.2 (j = 2): the 2nd-smallest score (a fast one), times the 0.9 margin
+    cert = benchmark_calibration(outcomes, traces, monitor, 0.2)
+    assert cert["target_false_trigger_rate"] == 0.2 and "conformal_refused" not in cert
+    assert cert["progress_ratio"] == pytest.approx(0.9 * min_progress_ratio(fast, 20, 2.0, RATE))
+    # 3 successes cannot certify 0.2: the quantile-0 rule (the slowest sets it), with the reason kept
+    few = benchmark_calibration(outcomes[:3], traces[:3], monitor, 0.2)
+    assert few["target_false_trigger_rate"] is None and "it needs at least 4" in few["conformal_refused"]
+    assert few["progress_ratio"] == pytest.approx(0.9 * min_progress_ratio(slow, 20, 2.0, RATE))
+    assert benchmark_calibration(outcomes[:3], traces[:3], monitor, None) == {
+        k: v for k, v in few.items() if k != "conformal_refused"
+    }
+    assert 0 < min_progress_ratio(slow, 20, 2.0, RATE) < min_progress_ratio(fast, 20, 2.0, RATE) < 1 / 0.9
+
+
 def random_rollout(rng):
     """A successful rollout drawn from one distribution: its own pace, per-step jitter, sometimes a pause."""
     pace = rng.uniform(0.35, 1.4)

@@ -52,8 +52,6 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
     The rollouts use their own start states (``first_seed`` on), not the evaluation's. Where no base rollout
     succeeds there is nothing to calibrate on and the paper's ratio (1) stays, with the reason recorded.
     """
-    from lerobot_policy_bgr.calibrate import calibration_record
-
     seeds = list(range(first_seed, first_seed + preset.calibration_episodes))
     half = (len(seeds) + 1) // 2  # two jobs per model, so both workers help with one model seed
     parts = [p for p in (seeds[:half], seeds[half:]) if p]
@@ -70,13 +68,34 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
             o, (t, monitor) = done[("train", "base", seed, i)]  # monitor: as bgr will run it on this model
             outcomes += o
             traces += t
-        record = calibration_record(outcomes, traces, monitor)
+        record = benchmark_calibration(outcomes, traces, monitor, preset.calibration_target_rate)
+        if record.get("target_false_trigger_rate") is not None:
+            rule = f"conformal, false-trigger rate <= {record['quantile']:.3f}"
+        else:
+            rule = "quantile-0 rule" + (f"; conformal refused: {c}" if (c := record.get("conformal_refused")) else "")
         log_line(
-            f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f}, set by {record['n_used']} of "
+            f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f} ({rule}), from "
             f"{record['n_rollouts']} successful base rollouts on train ({len(seeds)} tried)"
         )
         out[seed] = record
     return out
+
+
+def benchmark_calibration(outcomes, traces, monitor: dict, target_rate: float | None) -> dict:
+    """The benchmark's calibration record: the split-conformal ratio at ``target_rate`` where it can be
+    certified, else the quantile-0 rule, with the conformal rule's reason kept under ``conformal_refused``.
+
+    ``lerobot-bgr calibrate --target-false-trigger-rate`` refuses instead of falling back; the benchmark must
+    run on, and the quantile-0 rule is the one it used before the conformal rule existed.
+    """
+    from lerobot_policy_bgr.calibrate import calibration_record
+
+    if target_rate is None:
+        return calibration_record(outcomes, traces, monitor)
+    record = calibration_record(outcomes, traces, monitor, target_rate=target_rate)
+    if "reason" not in record:
+        return record
+    return calibration_record(outcomes, traces, monitor) | {"conformal_refused": record["reason"]}
 
 
 def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:

@@ -34,6 +34,12 @@ class Preset:
     # base rollouts on ``train`` that calibrate the monitor's progress_ratio to the base's pace (0: the paper's
     # ratio 1; see lerobot_bgr.calibration)
     calibration_episodes: int = 32
+    # the split-conformal rule's target false-trigger rate on those rollouts (lerobot_bgr.calibration:
+    # conformal_progress_ratio); where it cannot be certified (too few successes, or too many that lose progress
+    # with confidence) the quantile-0 rule sets the ratio and the record says why. None: the quantile-0 rule only.
+    # 0.2: on the kept `quick` SimObjectLift models it cut 11 of 64 good first attempts where ratio 1 cut 30
+    # (docs/results.md, "A calibrated monitor")
+    calibration_target_rate: float | None = 0.2
 
     def num_demos(self, env_type: str) -> int:
         return self.demos_by_task.get(env_type, self.demos)
