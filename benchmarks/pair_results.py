@@ -18,7 +18,24 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.benchmark_stats import matched_pairs
+from lerobot_policy_bgr.benchmark_stats import matched_pairs, sign_test
+
+
+def early_first_trigger(episode: dict) -> bool:
+    """Whether the episode's first trigger came before the env flagged any failure of its attempt (the env's
+    ``failure`` info, e.g. a misgrasp or a blocked handle): a cut attempt that had not failed, as far as the env can
+    tell. An upper bound on cutting good attempts, as an attempt can fail in ways the env does not flag."""
+    triggers, onset = episode.get("trigger_steps") or [], episode.get("first_failure_step")
+    return bool(triggers) and (onset is None or triggers[0] < onset)
+
+
+def paired_early_triggers(a: list[list[dict]], b: list[list[dict]]) -> dict:
+    """Start states where only ``a`` / only ``b`` made an early first trigger (:func:`early_first_trigger`), and
+    the exact sign test on those; the runs must share models and start states (checked by ``matched_pairs``)."""
+    ea = {(m, e["seed"]): early_first_trigger(e) for m, eps in enumerate(a) for e in eps}
+    eb = {(m, e["seed"]): early_first_trigger(e) for m, eps in enumerate(b) for e in eps}
+    only_a, only_b = sum(ea[k] and not eb[k] for k in ea), sum(eb[k] and not ea[k] for k in ea)
+    return {"only_a": only_a, "only_b": only_b, "sign_test_p": sign_test(only_a, only_b)}
 
 
 def load_variant(spec: str) -> tuple[str, dict, list[list[dict]]]:
@@ -68,24 +85,31 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
             # what the retries bought: episodes solved after at least one recovery, against all recoveries made
             "successes_after_a_recovery": sum(bool(e["success"]) and e["recoveries"] > 0 for e in flat),
             "recoveries_total": int(sum(e["recoveries"] for e in flat)),
+            "early_first_triggers": sum(early_first_trigger(e) for e in flat),
             "episodes": len(flat),
         }
         if spec != ref:
             row["vs_ref"] = matched_pairs(eps, ref_eps)
+            row["early_first_triggers_vs_ref"] = paired_early_triggers(eps, ref_eps)
         rows.append(row)
     lines = [
         f"{ref_head['env']}, paired with `{ref_name}` by start state",
         "",
         f"| variant | success | only it | only {ref_name} | sign test p | recoveries | solved on the first attempt "
-        "| solved after a recovery / recoveries |",
-        "|---|---|---|---|---|---|---|---|",
+        "| solved after a recovery / recoveries | first trigger before a flagged failure (only it / only ref, p) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pr = r.get("vs_ref")
         pair = f"{len(pr['only_a'])} | {len(pr['only_b'])} | {pr['sign_test_p']:.3f}" if pr else "– | – | –"
         first = f"{r['first_attempt_successes']} / {r['episodes']}"
         retries = f"{r['successes_after_a_recovery']} / {r['recoveries_total']}"
-        lines.append(f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} | {first} | {retries} |")
+        early = f"{r['early_first_triggers']}"
+        if ep := r.get("early_first_triggers_vs_ref"):
+            early += f" ({ep['only_a']} / {ep['only_b']}, {ep['sign_test_p']:.3f})"
+        lines.append(
+            f"| {r['variant']} | {r['success']:.3f} | {pair} | {r['recoveries']:.2f} | {first} | {retries} | {early} |"
+        )
     return rows, "\n".join(lines)
 
 

@@ -100,13 +100,35 @@ def test_variants_of_separate_runs_pair_by_start_state(tmp_path):
     assert [r["variant"] for r in rows] == ["aware", "aware_local"] and rows[1]["success"] == 0.75
     pr = rows[1]["vs_ref"]
     assert pr["only_a"] == [[0, 8], [0, 9]] and pr["only_b"] == [[0, 10]] and pr["sign_test_p"] == 1.0
-    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 | 0 / 4 | 3 / 4 |" in table  # every episode recovered once
+    assert "| aware_local | 0.750 | 2 | 1 | 1.000 | 1.00 | 0 / 4 | 3 / 4 | 0 (0 / 0, 1.000) |" in table
     with pytest.raises(ValueError, match="not run on the same models and start states"):
         pair_table(ref, [_run(tmp_path, "other_seeds", "bgr_caddy/test", [True] * 4, seeds=(1, 2, 3, 4))])
     with pytest.raises(ValueError, match="is on bgr_caddy/train"):
         pair_table(ref, [_run(tmp_path, "train", "bgr_caddy/train", [True] * 4)])
     with pytest.raises(ValueError, match="has no variant 'nope'"):
         pair_table(ref.rpartition(":")[0] + ":nope", [new])
+
+
+def test_early_first_triggers_count_cuts_before_the_env_flags_a_failure(tmp_path):
+    """A first trigger before the env's first flagged failure (or with none flagged) counts; one after does not."""
+    mod = load_script("pair_results")
+    assert not mod.early_first_trigger({"trigger_steps": [], "first_failure_step": None})
+    assert mod.early_first_trigger({"trigger_steps": [30, 90], "first_failure_step": None})
+    assert mod.early_first_trigger({"trigger_steps": [30], "first_failure_step": 31})
+    assert not mod.early_first_trigger({"trigger_steps": [31], "first_failure_step": 30})
+    ref, new = tmp_path / "paper.json", tmp_path / "cal.json"
+    for path, name, early in ((ref, "paper", [1, 1, 1, 0]), (new, "cal", [0, 0, 1, 1])):
+        eps = [
+            {"seed": s, "success": False, "recoveries": 1, "trigger_steps": [20], "first_failure_step": 50 if e else 10}
+            for s, e in zip((7, 8, 9, 10), early, strict=True)
+        ]
+        path.write_text(
+            json.dumps({"env": "bgr_caddy/test", "preset": "quick", "model_seeds": [0], "episodes": {name: [eps]}})
+        )
+    rows, table = mod.pair_table(f"{ref}:paper", [f"{new}:cal"])
+    assert rows[0]["early_first_triggers"] == 3 and rows[1]["early_first_triggers"] == 2
+    assert rows[1]["early_first_triggers_vs_ref"] == {"only_a": 1, "only_b": 2, "sign_test_p": 1.0}
+    assert table.splitlines()[-1].endswith("| 2 (1 / 2, 1.000) |")
 
 
 def test_runs_on_disjoint_start_states_join_into_one_variant(tmp_path):
