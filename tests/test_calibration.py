@@ -252,3 +252,14 @@ def test_monitor_replay_calibrates_on_half_the_successes_and_measures_on_the_oth
     assert 0 < calibrated["ratio"] < 1 and calibrated["held_out_successes"] == 6  # odd positions held out
     assert paper["false_trigger_rate"] > 0.5 > calibrated["false_trigger_rate"]
     assert calibrated["detected"] == 1 and calibrated["delay_mean"] > 0
+
+
+@pytest.mark.parametrize("flag", [["--episodes", "32"], ["--seed", "7"], ["--horizon", "100"]])
+def test_calibrate_with_rollouts_refuses_the_flags_the_recording_fixed(flag, tmp_path):
+    """``lerobot-bgr calibrate --rollouts``: --episodes/--seed/--horizon are refused, even at their default value,
+    before any checkpoint is read."""
+    from lerobot_bgr.cli import main
+
+    argv = ["calibrate", "--base", "b", "--value", "v", "--env", "bgr_point", "--out", str(tmp_path / "c.json")]
+    with pytest.raises(SystemExit, match=f"--rollouts uses the recording's own episodes: drop {flag[0]}"):
+        main([*argv, "--rollouts", str(tmp_path), *flag])

@@ -26,8 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--value", required=True, help="trained bgr_value checkpoint (pretrained_model dir)")
     parser.add_argument("--env", required=True, choices=sorted(TASKS), help="env type; its train variant is rolled out")
     parser.add_argument("--out", type=Path, required=True, help="where the calibration (JSON) is written")
-    parser.add_argument("--episodes", type=int, default=32, help="base rollouts (their successes are used)")
-    parser.add_argument("--seed", type=int, default=200_000, help="first start-state seed (keep it off eval seeds)")
+    # None, not their values, by default: with --rollouts any given value is refused, even one equal to the default
+    parser.add_argument("--episodes", type=int, default=None, help="base rollouts (their successes are used; 32)")
+    parser.add_argument(
+        "--seed", type=int, default=None, help="first start-state seed (keep it off eval seeds; 200000)"
+    )
     parser.add_argument("--horizon", type=int, default=None, help="policy steps per rollout (default: the task's)")
     parser.add_argument("--k", type=int, default=None, help="monitor look-back (default: the task's bgr setting)")
     parser.add_argument("--n-std", type=float, default=None, help="monitor upper bound width (default: 2, the paper's)")
@@ -94,8 +97,8 @@ def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
     :func:`calibrate_from_rollouts`)."""
     if args.rollouts is not None:
-        given = [f for f, v, default in (("--episodes", args.episodes, 32), ("--seed", args.seed, 200_000),
-                                         ("--horizon", args.horizon, None)) if v != default]  # fmt: skip
+        given = [f for f, v in (("--episodes", args.episodes), ("--seed", args.seed), ("--horizon", args.horizon))
+                 if v is not None]  # fmt: skip
         if given:  # the recording fixed them: refuse rather than ignore them
             raise SystemExit(f"--rollouts uses the recording's own episodes: drop {', '.join(given)}")
         return calibrate_from_rollouts(
@@ -107,7 +110,9 @@ def run(args: argparse.Namespace) -> dict:
         args.value,
         args.env,
         args.out,
-        **{k: getattr(args, k) for k in ("episodes", "seed", "horizon", "k", "n_std", "quantile", "margin")},
+        episodes=32 if args.episodes is None else args.episodes,
+        seed=200_000 if args.seed is None else args.seed,
+        **{k: getattr(args, k) for k in ("horizon", "k", "n_std", "quantile", "margin")},
         batch_size=args.batch_size,
         target_false_trigger_rate=args.target_false_trigger_rate,
     )
