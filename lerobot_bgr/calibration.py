@@ -162,8 +162,9 @@ def conformal_progress_ratio(
     score = sorted(minima)[j - 1]
     if score <= 0:
         raise ValueError(
-            f"{j} of {n} successful rollouts lost progress with confidence (score <= 0): no ratio keeps the "
-            f"false-trigger rate under {target_false_trigger_rate}; check the value head (lerobot-bgr value-report)"
+            f"{sum(m <= 0 for m in minima)} of {n} successful rollouts lost progress with confidence (score <= 0: "
+            f"cut at any ratio), and a rate of {target_false_trigger_rate} allows {j - 1}: no ratio keeps the "
+            f"false-trigger rate under it; check the value head (lerobot-bgr value-report)"
         )
     ratio = min(1.0, margin * score)
     return Calibration(ratio, minima, j / (n + 1), margin, target_false_trigger_rate)

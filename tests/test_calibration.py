@@ -202,8 +202,8 @@ def test_conformal_ratio_refuses_what_it_cannot_bound():
     with pytest.raises(ValueError, match="must lie in"):
         conformal_progress_ratio(ok, target_false_trigger_rate=0.0, **args)
     lost = rollout([1.0] * 30 + [-1.0] * 15 + [1.0] * 30)  # gave progress back with confidence: score <= 0
-    with pytest.raises(ValueError, match="lost progress with confidence"):
-        conformal_progress_ratio([lost] * 5, target_false_trigger_rate=0.4, **args)
+    with pytest.raises(ValueError, match=r"4 of 5 successful rollouts lost progress with confidence .* allows 1:"):
+        conformal_progress_ratio([lost] * 4 + ok[:1], target_false_trigger_rate=0.4, **args)  # j = 2
     cal = conformal_progress_ratio([lost] + ok, target_false_trigger_rate=0.3, **args)  # j = 2: an intact one
     assert 0 < cal.progress_ratio <= 1 and cal.target_false_trigger_rate == 0.3
 
