@@ -203,13 +203,14 @@ class BGRController:
             return torch.ones(ids.numel(), dtype=torch.long)
         return torch.where(self.memory.counts[ids] > 0, num_samples, 1)
 
-    def choose(self, env_ids, candidates: Tensor) -> tuple[Tensor, Tensor]:
-        """Line 4 for the listed envs: ``candidates[n, N, H, avoid_dim]`` -> (index[n], clearance[n])."""
+    def choose(self, env_ids, candidates: Tensor, min_distance: float | None = None) -> tuple[Tensor, Tensor]:
+        """Line 4 for the listed envs: ``candidates[n, N, H, avoid_dim]`` -> (index[n], clearance[n]);
+        ``min_distance``: see :func:`~lerobot_bgr.skew.skew_select_batched` (None: the paper's Eq. skew)."""
         ids = env_index(env_ids, self.num_envs, self.recoveries.device)
         if candidates.shape[0] != ids.numel():
             raise ValueError(f"candidates hold {candidates.shape[0]} envs, {ids.numel()} env ids given")
         points, mask = self.memory.points[ids], self.memory.mask[ids]
-        return skew_select_batched(candidates, points.to(candidates), mask.to(candidates.device))
+        return skew_select_batched(candidates, points.to(candidates), mask.to(candidates.device), min_distance)
 
     def records(
         self,

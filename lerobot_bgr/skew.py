@@ -90,18 +90,31 @@ def skew_select(candidates: Tensor, avoid: Tensor) -> int:
     return int(candidate_clearance(candidates, avoid).argmax().item())
 
 
-def skew_select_batched(candidates: Tensor, avoid: Tensor, avoid_mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def skew_select_batched(
+    candidates: Tensor, avoid: Tensor, avoid_mask: Tensor | None = None, min_distance: float | None = None
+) -> tuple[Tensor, Tensor]:
     """Per-env :func:`skew_select` for ``candidates[E, N, H, D]`` and padded ``avoid[E, M, D]``.
 
     Returns ``(index[E], clearance[E])``: the chosen candidate and its min squared distance to the env's
     avoidance set (``inf`` and index 0 for envs whose set is empty).
+
+    ``min_distance`` (beyond the paper; None = Eq. skew): the first candidate whose points all stay at least this
+    far from every failure point, and Eq. (skew)'s farthest one only where none does. The candidates are i.i.d.
+    draws of the base policy, so the first that clears the failures is a draw from the base's own distribution
+    restricted to chunks that avoid them (rejection sampling), where the farthest is the least typical draw.
     """
     if candidates.ndim != 4:
         raise ValueError(f"candidates must be [E, N, H, D], got shape {tuple(candidates.shape)}")
     if candidates.shape[1] == 0:
         raise ValueError("candidates must hold at least one action chunk per env")
+    if min_distance is not None and not min_distance > 0:
+        raise ValueError(f"min_distance must be > 0, got {min_distance}")
     clearance = candidate_clearance(candidates, avoid, avoid_mask)  # [E, N]
     best = clearance.argmax(-1)
+    if min_distance is not None:
+        clear = clearance >= min_distance**2
+        first_clear = clear.to(torch.int8).argmax(-1)  # argmax returns the first maximum
+        best = torch.where(clear.any(-1), first_clear, best)
     # argmax over an all-inf row already returns 0; keep that explicit for envs with an empty set.
     if avoid_mask is not None:
         best = torch.where(avoid_mask.any(-1), best, torch.zeros_like(best))

@@ -59,6 +59,7 @@ class BGRStepLoop:
         skew_scale: Sequence[float] | Tensor | None = None,
         skew_points: str = "chunk",
         heading_gain: float = 1.0,
+        min_distance: float | None = None,
     ) -> None:
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
@@ -68,6 +69,8 @@ class BGRStepLoop:
             raise ValueError(f"unknown skew points {skew_points!r}; expected one of {SKEW_POINTS}")
         if not heading_gain >= 0:
             raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
+        if min_distance is not None and not min_distance > 0:
+            raise ValueError(f"min_distance must be > 0, got {min_distance}")
         rec = controller.recovery
         if rec is not None and not isinstance(rec, (ClosedLoopRecovery, RetractRecovery)):
             raise TypeError(f"unsupported recovery {type(rec).__name__}")
@@ -82,7 +85,7 @@ class BGRStepLoop:
         n = controller.num_envs
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
-        self.skew_points, self.heading_gain = skew_points, heading_gain
+        self.skew_points, self.heading_gain, self.min_distance = skew_points, heading_gain, min_distance
         self.queue = torch.zeros(n, chunk_size, space.action_dim)
         self.cursor = torch.full((n,), chunk_size, dtype=torch.long)  # == chunk_size: empty
         self.last_action: Tensor | None = None
@@ -167,7 +170,7 @@ class BGRStepLoop:
                 rows = (start[skewed].unsqueeze(1) + torch.arange(self.num_samples)).flatten()
                 cands = points[rows].reshape(int(skewed.sum()), self.num_samples, self.chunk_size, -1)
                 judged = strategy_points(cands, self.skew_points, self.heading_gain)
-                idx, clear = ctrl.choose(ids[skewed], judged / self.skew_scale)
+                idx, clear = ctrl.choose(ids[skewed], judged / self.skew_scale, self.min_distance)
                 pick[skewed] = start[skewed] + idx
                 chosen[ids[skewed]] = idx
                 clearance[ids[skewed]] = clear

@@ -122,3 +122,17 @@ def test_the_step_loop_judges_the_points_its_skew_config_names(points, want):
     torch.testing.assert_close(out.points, cands)  # what the loop reports is the whole chunk either way
     with pytest.raises(ValueError, match="unknown skew points"):
         _loop(space, skew_points="path")
+
+
+@pytest.mark.parametrize("min_distance,want", [(None, 2), (0.5, 1), (5.0, 2)])
+def test_the_step_loop_passes_skew_min_distance_to_the_choice(min_distance, want):
+    """Candidate 0 runs into the failure, 1 keeps 0.6 off it, 2 goes farthest: the paper takes 2, a 0.5 minimum
+    distance the first that clears it (1), a minimum none clears the paper's again."""
+    space = ActionSpace("absolute_ee", action_dim=2, state_dim=2, position=(0, 1), state_position=(0, 1))
+    cands = torch.tensor([[[0.9, 0.0]] * 3, [[1.0, 0.6]] * 3, [[-1.0, 0.0]] * 3])
+    loop = _loop(space, num_samples=3, min_distance=min_distance)
+    loop.controller.memory.add(torch.tensor([0]), torch.tensor([[1.0, 0.0]]))
+    out = loop.step(torch.zeros(1, 2), torch.full((1, 50), 0.02), lambda i, c: cands)
+    assert int(out.chosen[0]) == want
+    with pytest.raises(ValueError, match="min_distance must be > 0"):
+        _loop(space, min_distance=-1.0)

@@ -127,3 +127,32 @@ def test_end_and_heading_judge_where_a_chunk_goes_not_where_it_passes():
         strategy_points(cands, "path")
     with pytest.raises(ValueError, match="heading_gain"):
         strategy_points(cands, "heading", -1.0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(problems(), st.floats(0.05, 3.0))
+def test_min_distance_picks_the_first_candidate_that_clears_every_failure(prob, dist):
+    """Beyond the paper (``skew.min_distance``): the first candidate all of whose points stay ``dist`` from every
+    failure point; the paper's farthest one where none does; index 0 with no failure."""
+    cands, avoid = prob
+    want = naive_select(cands, avoid)
+    if len(avoid):
+        clears = [
+            all(float(((avoid[j] - c[t]) ** 2).sum()) >= dist**2 for t in range(c.shape[0]) for j in range(len(avoid)))
+            for c in cands
+        ]
+        want = clears.index(True) if any(clears) else want
+    mask = torch.ones(1, len(avoid), dtype=torch.bool)
+    idx, _ = skew_select_batched(cands[None], avoid[None], mask, min_distance=dist)
+    assert idx.item() == want
+
+
+def test_min_distance_keeps_the_typical_candidate_the_paper_would_skip():
+    fail = torch.tensor([[0.0, 0.0]])
+    near, typical, far = ([[0.02, 0.0]], [[0.1, 0.0]], [[1.0, 0.0]])
+    cands = torch.tensor([[near, typical, far]])  # [E=1, N=3, H=1, D=2]
+    assert skew_select_batched(cands, fail[None])[0].item() == 2  # Eq. (skew): the farthest
+    assert skew_select_batched(cands, fail[None], min_distance=0.05)[0].item() == 1  # the first that clears 5 cm
+    assert skew_select_batched(cands, fail[None], min_distance=5.0)[0].item() == 2  # none clears: the farthest
+    with pytest.raises(ValueError, match="min_distance must be > 0"):
+        skew_select_batched(cands, fail[None], min_distance=0.0)

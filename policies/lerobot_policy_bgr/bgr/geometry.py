@@ -232,6 +232,10 @@ class SkewConfig:
     points: str = "chunk"
     # "heading" only: how far past the chunk's end, in chunk lengths (0 is "end")
     heading_gain: float = 1.0
+    # beyond the paper: None = Eq. (skew), the candidate farthest from the failures; a distance (in the scaled
+    # units above, metres for end-effector kinds) = the first of the N i.i.d. candidates whose judged points all
+    # stay that far from every failure point (a typical draw that avoids them), the farthest only if none does
+    min_distance: float | None = None
 
     def validate(self) -> None:
         if self.scale is not None and not all(s > 0 for s in self.scale):
@@ -240,6 +244,8 @@ class SkewConfig:
             raise ValueError(f"--policy.skew.points must be one of {', '.join(SKEW_POINTS)}, got {self.points!r}")
         if not self.heading_gain >= 0:
             raise ValueError(f"--policy.skew.heading_gain must be >= 0, got {self.heading_gain}")
+        if self.min_distance is not None and not self.min_distance > 0:
+            raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
 
 
 # Flat fields of config version 1 and where they live now.

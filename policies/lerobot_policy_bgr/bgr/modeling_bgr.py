@@ -247,6 +247,7 @@ class BGRPolicy(PreTrainedPolicy):
             skew_scale=self.skew_scale(space),
             skew_points=self.config.skew.points,
             heading_gain=self.config.skew.heading_gain,
+            min_distance=self.config.skew.min_distance,
         )
 
     def _require_action_space(self) -> ActionSpace:
