@@ -69,7 +69,9 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
             outcomes += o
             traces += t
         record = benchmark_calibration(outcomes, traces, monitor, preset.calibration_target_rate)
-        if record.get("target_false_trigger_rate") is not None:
+        if "reason" in record:  # neither rule could set a ratio
+            rule = f"the paper's: {record['reason']}"
+        elif record.get("target_false_trigger_rate") is not None:
             rule = f"conformal, false-trigger rate <= {record['quantile']:.3f}"
         else:
             rule = "quantile-0 rule" + (f"; conformal refused: {c}" if (c := record.get("conformal_refused")) else "")
