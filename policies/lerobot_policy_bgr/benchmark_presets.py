@@ -172,7 +172,8 @@ PRESETS = {
     # CPU-sized comparison on the paper's simulated tasks (all five variants), one model seed; the end-to-end time
     # on 2 cores is in the README. CaddyGrasp's base trains 8000 steps: on the same 200 demos 3000 steps gave 0.56
     # bare success on train and BGR's retries rarely worked; 8000 gave 0.81 (benchmarks/results/earlier/README.md).
-    # SimObjectLift's base stays at 3000 steps (0.94 on test). End to end: 83.0 min on 2 cores (README).
+    # SimObjectLift's base stays at 3000 steps (0.94 on test). End to end: 83.0 min on 2 cores in one run; with
+    # the conformal calibration about 87 (training as then, the rest measured again: docs/results.md).
     "quick": replace(
         _FRANKA,
         demos=200,
