@@ -170,7 +170,7 @@ PRESETS = {
     # CPU-sized comparison on PointGoals
     "quick_point": replace(_POINT, demos=120, base_steps=2000, value_steps=600, model_seeds=(0, 1), episodes=32),
     # CPU-sized comparison on the paper's simulated tasks (all five variants), one model seed; the end-to-end time
-    # on 2 cores is in the README. CaddyGrasp's base trains 8000 steps: on the same 200 demos 3000 steps gave 0.56
+    # on 2 cores is in docs/results.md. CaddyGrasp's base trains 8000 steps: on the same 200 demos 3000 steps gave 0.56
     # bare success on train and BGR's retries rarely worked; 8000 gave 0.81 (benchmarks/results/earlier/README.md).
     # SimObjectLift's base stays at 3000 steps (0.94 on test). End to end: 83.0 min on 2 cores in one run; with
     # the conformal calibration about 87 (training as then, the rest measured again: docs/results.md).
