@@ -110,8 +110,7 @@ def run(args: argparse.Namespace) -> dict:
         args.value,
         args.env,
         args.out,
-        episodes=32 if args.episodes is None else args.episodes,
-        seed=200_000 if args.seed is None else args.seed,
+        **{k: v for k in ("episodes", "seed") if (v := getattr(args, k)) is not None},  # else calibrate's defaults
         **{k: getattr(args, k) for k in ("horizon", "k", "n_std", "quantile", "margin")},
         batch_size=args.batch_size,
         target_false_trigger_rate=args.target_false_trigger_rate,
