@@ -149,3 +149,11 @@ class ActionSpace:
         if self.gripper is None or action is None:
             return None
         return (action[:, self.gripper] - self.gripper_open).abs() > 1e-6
+
+    def gripper_grasping(self, action: Tensor, threshold: float) -> Tensor | None:
+        """``[n]`` bool: does each action command a grasp, i.e. the gripper ``threshold`` or more away from
+        its open command? (A policy's own gripper outputs are never exactly the open value, so
+        :meth:`gripper_closed` would call every one of them closed.) ``None`` without a gripper dim."""
+        if self.gripper is None:
+            return None
+        return (action[:, self.gripper] - self.gripper_open).abs() >= threshold

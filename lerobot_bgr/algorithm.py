@@ -156,7 +156,13 @@ class BGRController:
         for i in ids.tolist():
             self.trigger_steps[i] = []
 
-    def observe(self, value_probs: Tensor | None, avoid_points: Tensor, *recovery_inputs: Tensor | None) -> Tensor:
+    def observe(
+        self,
+        value_probs: Tensor | None,
+        avoid_points: Tensor,
+        *recovery_inputs: Tensor | None,
+        remember: Tensor | None = None,
+    ) -> Tensor:
         """Lines 6-10 for one control step of every env; returns ``[num_envs]`` bool, triggered now.
 
         Envs that are recovering, out of recovery budget or not due a value (:attr:`values_due`) are not
@@ -165,6 +171,9 @@ class BGRController:
         of ``recovery_inputs`` (per-env tensors, ``None`` passed on as is): for
         :class:`~lerobot_bgr.recovery.RetractRecovery` the end-effector position, rotation and gripper state;
         for :class:`~lerobot_bgr.closed_loop.ClosedLoopRecovery` the observed state and the last action.
+        ``remember`` (``[num_envs]`` bool, beyond the paper) says whose failure point may enter the avoidance
+        set if it triggers now (None: every trigger's, the paper's Algorithm 1); a trigger that is not
+        remembered still recovers and counts.
         """
         triggered = torch.zeros(self.num_envs, dtype=torch.bool)
         if self.trigger is not None:
@@ -181,8 +190,9 @@ class BGRController:
                 triggered = self.trigger.update(value_probs, active=judged).cpu()
             ids = triggered.nonzero().flatten()
             if ids.numel():
-                if self.skew:
-                    self.memory.add(ids, torch.as_tensor(avoid_points)[ids])
+                kept = ids if remember is None else ids[torch.as_tensor(remember).cpu()[ids]]
+                if self.skew and kept.numel():
+                    self.memory.add(kept, torch.as_tensor(avoid_points)[kept])
                 self.recovery.start(ids, *(None if x is None else torch.as_tensor(x)[ids] for x in recovery_inputs))
                 self.recoveries[ids] += 1
                 for i in ids.tolist():
@@ -220,11 +230,13 @@ class BGRController:
         recovery_outcomes: list[str] | None = None,
         recovering: Tensor | None = None,
         positions: Tensor | None = None,
+        grasped: Tensor | None = None,
     ) -> list[StepRecord]:
         """Telemetry for the step just observed, one record per env (see :class:`StepRecord`).
 
         ``recovering`` says which envs executed a recovery action this step (default: those still recovering
-        now); ``positions`` ``[num_envs, P]`` are the observed positions the step was judged by."""
+        now); ``positions`` ``[num_envs, P]`` are the observed positions the step was judged by; ``grasped``
+        ``[num_envs]`` whether each env's current attempt had commanded a grasp before this step."""
         recovering = self.recovering if recovering is None else recovering
         mon = self.trigger if isinstance(self.trigger, ProgressMonitor) else None
         out = []
@@ -243,6 +255,7 @@ class BGRController:
                     num_avoid=int(self.memory.counts[i]),
                     recovery_outcome=recovery_outcomes[i] if recovery_outcomes is not None else "",
                     position=tuple(float(x) for x in positions[i]) if positions is not None else (),
+                    grasped=bool(grasped[i]) if grasped is not None else False,
                 )
             )
         return out

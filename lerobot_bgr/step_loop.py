@@ -5,7 +5,9 @@ remember the failure point and start the recovery; while recovering, execute rec
 execute the queued chunk, and when it runs out sample a new one — one chunk for an env with no remembered
 failure, ``num_samples`` for the others, all in one call — and keep the one farthest from the env's
 failures (Eq. skew, in the action space's position units divided by ``skew_scale``; ``skew_points`` says
-which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going).
+which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going;
+``avoid`` which failures are remembered: all, the paper's, or beyond it only those that came before the
+attempt commanded a grasp).
 
 The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
 that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
@@ -24,7 +26,7 @@ from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController
 from lerobot_bgr.closed_loop import ClosedLoopRecovery
 from lerobot_bgr.recovery import RetractRecovery
-from lerobot_bgr.skew import SKEW_POINTS, strategy_points
+from lerobot_bgr.skew import AVOID_RULES, SKEW_POINTS, strategy_points
 from lerobot_bgr.telemetry import StepRecord
 
 SampleFn = Callable[[Tensor, Tensor], Tensor]  # (env_ids [n], counts [n]) -> raw chunks [sum(counts), H, A]
@@ -60,6 +62,8 @@ class BGRStepLoop:
         skew_points: str = "chunk",
         heading_gain: float = 1.0,
         min_distance: float | None = None,
+        avoid: str = "all",
+        grasp_threshold: float = 1.0,
     ) -> None:
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
@@ -71,6 +75,12 @@ class BGRStepLoop:
             raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
         if min_distance is not None and not min_distance > 0:
             raise ValueError(f"min_distance must be > 0, got {min_distance}")
+        if avoid not in AVOID_RULES:
+            raise ValueError(f"unknown avoid rule {avoid!r}; expected one of {AVOID_RULES}")
+        if not grasp_threshold > 0:
+            raise ValueError(f"grasp_threshold must be > 0, got {grasp_threshold}")
+        if avoid == "before_grasp" and space.gripper is None:
+            raise ValueError("avoid='before_grasp' needs a gripper dim in the action space, to tell when a grasp began")
         rec = controller.recovery
         if rec is not None and not isinstance(rec, (ClosedLoopRecovery, RetractRecovery)):
             raise TypeError(f"unsupported recovery {type(rec).__name__}")
@@ -86,6 +96,9 @@ class BGRStepLoop:
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
         self.skew_points, self.heading_gain, self.min_distance = skew_points, heading_gain, min_distance
+        self.avoid, self.grasp_threshold = avoid, grasp_threshold
+        # per env: has the current attempt (since the episode began or the last recovery) commanded a grasp?
+        self.attempt_grasped = torch.zeros(n, dtype=torch.bool)
         self.queue = torch.zeros(n, chunk_size, space.action_dim)
         self.cursor = torch.full((n,), chunk_size, dtype=torch.long)  # == chunk_size: empty
         self.last_action: Tensor | None = None
@@ -106,6 +119,7 @@ class BGRStepLoop:
         self.controller.reset(ids)
         self.cursor[ids] = self.chunk_size
         self.fresh[ids] = True
+        self.attempt_grasped[ids] = False
         if self.last_action is not None:
             self.last_action[ids] = 0
 
@@ -134,8 +148,13 @@ class BGRStepLoop:
             recovery.track(state[~recovery.active], (~recovery.active).nonzero().flatten())
 
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
-        triggered = ctrl.observe(value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state))
+        grasped = self.attempt_grasped.clone()
+        remember = ~grasped if self.avoid == "before_grasp" else None
+        triggered = ctrl.observe(
+            value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember
+        )
         self.cursor[triggered] = self.chunk_size
+        self.attempt_grasped[triggered] = False  # the next attempt starts after the recovery
         actions = torch.empty(n, sp.action_dim)
         recovering = ctrl.recovering.clone()
         outcomes = [""] * n
@@ -182,10 +201,13 @@ class BGRStepLoop:
             ids = acting.nonzero().flatten()
             actions[ids] = self.queue[ids, self.cursor[ids]]
             self.cursor[ids] += 1
+            grasping = sp.gripper_grasping(actions[ids], self.grasp_threshold)
+            if grasping is not None:
+                self.attempt_grasped[ids] |= grasping
         if not torch.isfinite(actions).all():
             bad = (~torch.isfinite(actions).all(-1)).nonzero().flatten().tolist()
             source = "recovery" if recovering[bad].all() else "base policy"
             raise ValueError(f"the {source} produced a non-finite action for env {bad}")
         self.last_action = actions.clone()
-        records = ctrl.records(chosen, clearance, triggered, outcomes, recovering, observed)
+        records = ctrl.records(chosen, clearance, triggered, outcomes, recovering, observed, grasped)
         return StepOutput(actions, triggered, recovering, need, counts, chunks, points, chosen, records)

@@ -33,6 +33,10 @@ class StepRecord:
     # stopped following its commands); "" at every other step
     recovery_outcome: str = ""
     position: tuple[float, ...] = ()
+    # whether this attempt (since the episode began or the last recovery) had commanded a grasp before this
+    # step (the gripper ``grasp_threshold`` from open; False without a gripper dim): at a trigger, whether the
+    # attempt failed before or after it tried to grasp
+    grasped: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -136,3 +136,54 @@ def test_the_step_loop_passes_skew_min_distance_to_the_choice(min_distance, want
     assert int(out.chosen[0]) == want
     with pytest.raises(ValueError, match="min_distance must be > 0"):
         _loop(space, min_distance=-1.0)
+
+
+def test_a_policy_gripper_output_counts_as_a_grasp_only_past_the_threshold():
+    """A diffusion policy never outputs exactly the open command: -0.97 is still open, +0.9 a grasp."""
+    space = ee()
+    actions = torch.tensor([[0, 0, 0, -1.0], [0, 0, 0, -0.97], [0, 0, 0, 0.1], [0, 0, 0, 0.9]])
+    assert space.gripper_grasping(actions, 1.0).tolist() == [False, False, True, True]
+    assert space.gripper_closed(actions).tolist() == [False, True, True, True]  # the retract's exact test
+    assert ee(gripper=None).gripper_grasping(actions[:, :3], 1.0) is None
+
+
+def _attempt(loop, gripper: float, steps: int = 4) -> list:
+    """Run one attempt whose chunks command ``gripper``, then one step whose value collapses (a trigger)."""
+    cands = torch.tensor([[[0.0, 0.0, 0.0, gripper]] * 3] * 4)
+    state = torch.zeros(1, 5)
+    calm, drop = torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+    records = []
+    for _ in range(steps):
+        records += loop.step(state, calm, lambda i, c: cands[: int(c.sum())]).records
+    while not loop.controller.recovering.any():
+        records += loop.step(state, drop, lambda i, c: cands[: int(c.sum())]).records
+    while loop.controller.recovering.any():
+        records += loop.step(state, calm, lambda i, c: cands[: int(c.sum())]).records
+    return records
+
+
+@pytest.mark.parametrize("avoid,remembered", [("all", [1, 2]), ("before_grasp", [0, 1])])
+def test_avoid_before_grasp_remembers_only_failures_of_attempts_that_had_not_grasped(avoid, remembered):
+    """Beyond the paper (``skew.avoid``): an attempt that closed the gripper and failed is retried, not avoided;
+    one cut before it grasped (a blocked approach) is remembered. The paper's rule remembers both."""
+    loop = _loop(ee(), num_samples=4, avoid=avoid)
+    counts, grasped = [], []
+    for gripper in (0.9, -0.98):  # first a grasp that failed, then an approach that failed
+        recs = _attempt(loop, gripper)
+        trig = [r for r in recs if r.triggered]
+        assert len(trig) == 1
+        grasped.append(trig[0].grasped)
+        counts.append(int(loop.controller.memory.counts[0]))
+    assert grasped == [True, False]  # telemetry says so under either rule
+    assert counts == remembered
+    assert int(loop.controller.recoveries[0]) == 2  # an unremembered failure still recovers and counts
+
+
+def test_avoid_rules_are_checked_when_the_loop_is_built():
+    with pytest.raises(ValueError, match="unknown avoid rule"):
+        _loop(ee(), avoid="never")
+    with pytest.raises(ValueError, match="needs a gripper dim"):
+        _loop(ee(gripper=None), avoid="before_grasp")
+    with pytest.raises(ValueError, match="grasp_threshold must be > 0"):
+        _loop(ee(), grasp_threshold=0.0)

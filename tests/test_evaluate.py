@@ -34,8 +34,8 @@ class LineEnv(gym.Env):
 class ScriptedPolicy:
     """Triggers at the listed steps and recovers for ``recovery`` steps after each; keeps records like bgr's."""
 
-    def __init__(self, trigger_at: set[int], recovery: int):
-        self.trigger_at, self.recovery = trigger_at, recovery
+    def __init__(self, trigger_at: set[int], recovery: int, grasped_at: set[int] = frozenset()):
+        self.trigger_at, self.recovery, self.grasped_at = trigger_at, recovery, grasped_at
         self.telemetry: list[StepRecord] = []
 
     def reset(self):
@@ -50,7 +50,10 @@ class ScriptedPolicy:
         self.left -= recovering
         for i in range(n):
             pos = tuple(float(x) for x in batch["observation.state"][i])
-            self.telemetry.append(StepRecord(i, self.t, 0.5, 0.0, 0.1, triggered, recovering, position=pos))
+            grasped = self.t in self.grasped_at
+            self.telemetry.append(
+                StepRecord(i, self.t, 0.5, 0.0, 0.1, triggered, recovering, position=pos, grasped=grasped)
+            )
         self.t += 1
         return torch.zeros(n, 2)
 
@@ -68,6 +71,7 @@ def test_triggers_delays_and_policy_steps_come_from_the_records():
     assert out.detection_delays == [3, 6] and out.unflagged_triggers == 0
     assert out.first_failure_step == 5
     assert out.attempt_points == [[8.0, 0.0], [20.0, 0.0]]  # the positions judged at the triggers
+    assert out.attempt_flagged == [True, True] and out.attempt_grasped == [False, False]
     assert out.policy_steps == 30 and out.steps == 30 + 2 * 5  # horizon counts policy steps only
 
 
@@ -75,7 +79,13 @@ def test_a_trigger_before_any_flagged_failure_is_unflagged_and_success_ends_the_
     out = run(ScriptedPolicy({2}, recovery=1), fail_at=100, succeed_at=10)
     assert out.success and out.steps == 10 and out.policy_steps == 8
     assert out.unflagged_triggers == 1 and out.detection_delays == []
+    assert out.attempt_flagged == [False]
     assert out.success_point == [9.0, 0.0]  # the position judged at the step that succeeded
+
+
+def test_each_trigger_says_whether_its_attempt_had_grasped():
+    out = run(ScriptedPolicy({8, 20}, recovery=4, grasped_at={20}), fail_at=100, succeed_at=None)
+    assert out.attempt_grasped == [False, True] and out.attempt_flagged == [False, False]
 
 
 def test_a_policy_without_telemetry_counts_no_triggers():

@@ -43,6 +43,10 @@ class EpisodeOutcome:
     # trigger, and at the last step before success; the start's environment_state (object pose) to put them in
     # the object's frame
     attempt_points: list[list[float]] = field(default_factory=list)
+    # per trigger (the same order): whether that attempt had commanded a grasp before it was cut (the
+    # policy's ``grasp_threshold``), and whether the env had flagged a failure in it
+    attempt_grasped: list[bool] = field(default_factory=list)
+    attempt_flagged: list[bool] = field(default_factory=list)
     success_point: list[float] | None = None
     start_env_state: list[float] | None = None
 
@@ -112,6 +116,8 @@ def evaluate(
         delays: list[list[int]] = [[] for _ in range(n)]
         unflagged_triggers = np.zeros(n, int)
         points: list[list[list[float]]] = [[] for _ in range(n)]
+        grasped: list[list[bool]] = [[] for _ in range(n)]
+        flagged: list[list[bool]] = [[] for _ in range(n)]
         success_points: list[list[float] | None] = [None] * n
         start_env = obs["environment_state"].tolist() if "environment_state" in obs else [None] * n
         triggers: list[list[int]] = [[] for _ in range(n)]
@@ -129,6 +135,8 @@ def evaluate(
                 i = r.env_index
                 if r.triggered and not done[i]:
                     triggers[i].append(int(steps[i]))
+                    grasped[i].append(bool(r.grasped))
+                    flagged[i].append(failure_since[i] is not None)
                     if failure_since[i] is None:
                         unflagged_triggers[i] += 1
                     else:
@@ -179,6 +187,8 @@ def evaluate(
                     detection_delays=delays[i],
                     unflagged_triggers=int(unflagged_triggers[i]),
                     attempt_points=points[i],
+                    attempt_grasped=grasped[i],
+                    attempt_flagged=flagged[i],
                     success_point=success_points[i],
                     start_env_state=start_env[i],
                     first_failure_step=first_failure[i],

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_bgr.action_space import ACTION_SPACES, ActionSpace
-from lerobot_bgr.skew import SKEW_POINTS
+from lerobot_bgr.skew import AVOID_RULES, SKEW_POINTS
 
 RECOVERY_MODES = ("closed_loop", "open_loop")
 # Closed-loop bounds per unit: metres for end-effector kinds, radians for joints.
@@ -236,6 +236,13 @@ class SkewConfig:
     # units above, metres for end-effector kinds) = the first of the N i.i.d. candidates whose judged points all
     # stay that far from every failure point (a typical draw that avoids them), the farthest only if none does
     min_distance: float | None = None
+    # which detected failures are remembered and avoided: "all" (the paper); beyond it, "before_grasp" = only
+    # those of attempts that had not yet commanded a grasp (a blocked approach: change strategy), while one that
+    # grasped and then failed is retried freely (a failed execution; docs/decisions.md). Needs a gripper dim
+    avoid: str = "all"
+    # how far from its open command (action units) the gripper counts as commanded to grasp; 1.0 is half the
+    # [-1, 1] span of robosuite's and SO-101's grasp command (telemetry records it under any avoid rule)
+    grasp_threshold: float = 1.0
 
     def validate(self) -> None:
         if self.scale is not None and not all(s > 0 for s in self.scale):
@@ -246,6 +253,10 @@ class SkewConfig:
             raise ValueError(f"--policy.skew.heading_gain must be >= 0, got {self.heading_gain}")
         if self.min_distance is not None and not self.min_distance > 0:
             raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
+        if self.avoid not in AVOID_RULES:
+            raise ValueError(f"--policy.skew.avoid must be one of {', '.join(AVOID_RULES)}, got {self.avoid!r}")
+        if not self.grasp_threshold > 0:
+            raise ValueError(f"--policy.skew.grasp_threshold must be > 0, got {self.grasp_threshold}")
 
 
 # Flat fields of config version 1 and where they live now.

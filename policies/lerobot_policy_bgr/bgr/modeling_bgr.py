@@ -248,6 +248,8 @@ class BGRPolicy(PreTrainedPolicy):
             skew_points=self.config.skew.points,
             heading_gain=self.config.skew.heading_gain,
             min_distance=self.config.skew.min_distance,
+            avoid=self.config.skew.avoid,
+            grasp_threshold=self.config.skew.grasp_threshold,
         )
 
     def _require_action_space(self) -> ActionSpace:
