@@ -1,9 +1,11 @@
 """How a benchmark's attempts went, per method: which succeeded, how long they ran, where they went.
 
 Reads a ``results.json`` of ``lerobot-bgr benchmark`` (one ``--key`` such as ``bgr_caddy/test``) or a file written
-by ``benchmarks/more_seeds.py``. Says whether a recovery method's shortfall against the base comes from cutting the
-base's own successes (``cut``: the method triggered before the step at which the base solved that start state) or
-from retries that do not succeed; on CaddyGrasp, also which affordance each attempt went to.
+by ``benchmarks/more_seeds.py`` or ``benchmarks/ablation.py``. Says whether a recovery method's shortfall against
+the base comes from cutting the base's own successes (``cut``: the method triggered before the step at which the
+base solved that start state) or from retries that do not succeed; how the cut attempts split by whether they had
+commanded a grasp and whether the env flagged a failure in them (files that record it); on CaddyGrasp, also which
+affordance each attempt went to.
 
     python benchmarks/attempts.py benchmarks/results/quick/more_seeds_bgr_caddy_test.json
     python benchmarks/attempts.py benchmarks/results/quick/results.json --key bgr_caddy/train
@@ -17,7 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.attempts import affordance_outcomes, attempt_lengths, attempt_outcomes, cut_successes
+from lerobot_policy_bgr.attempts import (
+    affordance_outcomes,
+    attempt_lengths,
+    attempt_outcomes,
+    cut_successes,
+    failure_kinds,
+)
 from lerobot_policy_bgr.benchmark_presets import METHODS
 
 
@@ -33,7 +41,8 @@ def main() -> None:
         if args.key not in data.get("episodes", {}):
             raise SystemExit(f"--key must be one of {sorted(data.get('episodes', {}))}")
         key, episodes = args.key, data["episodes"][args.key]
-    methods = [m for m in METHODS if m in episodes]
+    # a benchmark's methods in their order; an ablation.py file's variants as it ran them
+    methods = [m for m in METHODS if m in episodes] + [m for m in episodes if m not in METHODS]
     n = sum(len(model) for model in episodes[methods[0]])
     print(f"{key}: {n} episodes per method")
     base = episodes.get("base")
@@ -53,6 +62,12 @@ def main() -> None:
             line += f"; triggered before the base's success on {len(cut)} of its {len(steps)} successes"
             line += f" ({sum(b > 150 for _, b in cut)} of those took the base over 150 steps)"
         print(line)
+        kinds = failure_kinds(episodes[m]) if m != "base" else None
+        if kinds:
+            print(
+                f"  {'':>11}  cut attempts (grasp commanded / env flagged a failure): "
+                + ", ".join(f"{k} {v}" for k, v in kinds.items())
+            )
         if key.startswith("bgr_caddy/") and m != "base":
             cells = ", ".join(f"{a} {k}/{t}" for a, (k, t) in affordance_outcomes(episodes[m]).items())
             print(f"  {'':>11}  attempts by nearest affordance (solved/all): {cells}")

@@ -231,12 +231,14 @@ class BGRController:
         recovering: Tensor | None = None,
         positions: Tensor | None = None,
         grasped: Tensor | None = None,
+        lag: Tensor | None = None,
     ) -> list[StepRecord]:
         """Telemetry for the step just observed, one record per env (see :class:`StepRecord`).
 
         ``recovering`` says which envs executed a recovery action this step (default: those still recovering
         now); ``positions`` ``[num_envs, P]`` are the observed positions the step was judged by; ``grasped``
-        ``[num_envs]`` whether each env's current attempt had commanded a grasp before this step."""
+        ``[num_envs]`` whether each env's current attempt had commanded a grasp before this step, ``lag`` its
+        largest command-to-position gap so far (:attr:`StepRecord.attempt_lag`)."""
         recovering = self.recovering if recovering is None else recovering
         mon = self.trigger if isinstance(self.trigger, ProgressMonitor) else None
         out = []
@@ -256,6 +258,7 @@ class BGRController:
                     recovery_outcome=recovery_outcomes[i] if recovery_outcomes is not None else "",
                     position=tuple(float(x) for x in positions[i]) if positions is not None else (),
                     grasped=bool(grasped[i]) if grasped is not None else False,
+                    attempt_lag=float(lag[i]) if lag is not None else 0.0,
                 )
             )
         return out

@@ -99,6 +99,11 @@ class BGRStepLoop:
         self.avoid, self.grasp_threshold = avoid, grasp_threshold
         # per env: has the current attempt (since the episode began or the last recovery) commanded a grasp?
         self.attempt_grasped = torch.zeros(n, dtype=torch.bool)
+        # per env: the largest gap in the current attempt between a commanded position and the position observed
+        # one step later (state units; telemetry: a robot held back by an obstacle lags its commands)
+        self.attempt_lag = torch.zeros(n)
+        self._prev_observed: Tensor | None = None
+        self._prev_policy = torch.zeros(n, dtype=torch.bool)  # last step's action came from the policy
         self.queue = torch.zeros(n, chunk_size, space.action_dim)
         self.cursor = torch.full((n,), chunk_size, dtype=torch.long)  # == chunk_size: empty
         self.last_action: Tensor | None = None
@@ -120,6 +125,8 @@ class BGRStepLoop:
         self.cursor[ids] = self.chunk_size
         self.fresh[ids] = True
         self.attempt_grasped[ids] = False
+        self.attempt_lag[ids] = 0.0
+        self._prev_policy[ids] = False
         if self.last_action is not None:
             self.last_action[ids] = 0
 
@@ -147,14 +154,21 @@ class BGRStepLoop:
         if closed_loop:
             recovery.track(state[~recovery.active], (~recovery.active).nonzero().flatten())
 
+        if self.last_action is not None and self._prev_observed is not None and self._prev_policy.any():
+            target = sp.chunk_points(self.last_action[:, None], self._prev_observed)[:, 0]
+            lag = (target - observed).norm(dim=-1)
+            ids = self._prev_policy.nonzero().flatten()
+            self.attempt_lag[ids] = torch.maximum(self.attempt_lag[ids], lag[ids])
+
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
-        grasped = self.attempt_grasped.clone()
+        grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
         remember = ~grasped if self.avoid == "before_grasp" else None
         triggered = ctrl.observe(
             value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember
         )
         self.cursor[triggered] = self.chunk_size
         self.attempt_grasped[triggered] = False  # the next attempt starts after the recovery
+        self.attempt_lag[triggered] = 0.0
         actions = torch.empty(n, sp.action_dim)
         recovering = ctrl.recovering.clone()
         outcomes = [""] * n
@@ -209,5 +223,6 @@ class BGRStepLoop:
             source = "recovery" if recovering[bad].all() else "base policy"
             raise ValueError(f"the {source} produced a non-finite action for env {bad}")
         self.last_action = actions.clone()
-        records = ctrl.records(chosen, clearance, triggered, outcomes, recovering, observed, grasped)
+        self._prev_observed, self._prev_policy = observed.clone(), acting.clone()
+        records = ctrl.records(chosen, clearance, triggered, outcomes, recovering, observed, grasped, lag)
         return StepOutput(actions, triggered, recovering, need, counts, chunks, points, chosen, records)

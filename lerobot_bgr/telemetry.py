@@ -37,6 +37,9 @@ class StepRecord:
     # step (the gripper ``grasp_threshold`` from open; False without a gripper dim): at a trigger, whether the
     # attempt failed before or after it tried to grasp
     grasped: bool = False
+    # the largest distance in this attempt, before this step, between a commanded position and the position
+    # observed one step later (state units): a robot held back by an obstacle lags its commands
+    attempt_lag: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -187,3 +187,19 @@ def test_avoid_rules_are_checked_when_the_loop_is_built():
         _loop(ee(gripper=None), avoid="before_grasp")
     with pytest.raises(ValueError, match="grasp_threshold must be > 0"):
         _loop(ee(), grasp_threshold=0.0)
+
+
+@pytest.mark.parametrize("kind,command,want", [("absolute_ee", 0.5, 0.5), ("delta_ee", 0.1, 0.1)])
+def test_telemetry_reports_how_far_a_held_robot_lags_its_commands(kind, command, want):
+    """A robot that stays put while the policy commands x = 0.5 (absolute) or +0.1 per step (delta) lags by
+    0.5 / 0.1 — reported at the trigger for the attempt, and measured afresh after the recovery."""
+    loop = _loop(ee(kind), num_samples=1)
+    cands = torch.tensor([[[command, 0.0, 0.0, -1.0]] * 3])
+    state, calm, drop = torch.zeros(1, 5), torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+    records = [loop.step(state, calm, lambda i, c: cands).records[0] for _ in range(4)]
+    assert records[0].attempt_lag == 0.0  # nothing commanded yet
+    while not loop.controller.recovering.any():
+        records.append(loop.step(state, drop, lambda i, c: cands).records[0])
+    assert records[-1].triggered and records[-1].attempt_lag == pytest.approx(want)
+    assert float(loop.attempt_lag[0]) == 0.0  # the next attempt starts from nothing

@@ -93,3 +93,20 @@ def cut_successes(method: list[list[dict]], base: list[list[dict]]) -> list[tupl
             if b["success"] and e["trigger_steps"] and e["trigger_steps"][0] < b["steps"]:
                 out.append((e["trigger_steps"][0], b["steps"]))
     return out
+
+
+def failure_kinds(per_model: list[list[dict]]) -> dict[str, int] | None:
+    """How the cut attempts split by whether they had commanded a grasp and whether the env had flagged a
+    failure in them: ``{"grasped, flagged": n, "grasped, unflagged": n, "not grasped, flagged": n, ...}``.
+
+    The measurement behind ``skew.avoid=before_grasp``: that rule pays where the flagged failures (on
+    CaddyGrasp-test, a barrier over a blocked handle) are the ones cut before a grasp. ``None`` for records
+    written before episodes kept ``attempt_grasped`` / ``attempt_flagged``."""
+    eps = [e for model in per_model for e in model]
+    if not eps or any("attempt_grasped" not in e for e in eps):
+        return None
+    out = {f"{g}, {f}": 0 for g in ("grasped", "not grasped") for f in ("flagged", "unflagged")}
+    for e in eps:
+        for g, f in zip(e["attempt_grasped"], e["attempt_flagged"], strict=True):
+            out[f"{'grasped' if g else 'not grasped'}, {'flagged' if f else 'unflagged'}"] += 1
+    return out

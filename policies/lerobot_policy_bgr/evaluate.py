@@ -47,6 +47,7 @@ class EpisodeOutcome:
     # policy's ``grasp_threshold``), and whether the env had flagged a failure in it
     attempt_grasped: list[bool] = field(default_factory=list)
     attempt_flagged: list[bool] = field(default_factory=list)
+    attempt_lag: list[float] = field(default_factory=list)  # its largest command-to-position gap (StepRecord)
     success_point: list[float] | None = None
     start_env_state: list[float] | None = None
 
@@ -118,6 +119,7 @@ def evaluate(
         points: list[list[list[float]]] = [[] for _ in range(n)]
         grasped: list[list[bool]] = [[] for _ in range(n)]
         flagged: list[list[bool]] = [[] for _ in range(n)]
+        lags: list[list[float]] = [[] for _ in range(n)]
         success_points: list[list[float] | None] = [None] * n
         start_env = obs["environment_state"].tolist() if "environment_state" in obs else [None] * n
         triggers: list[list[int]] = [[] for _ in range(n)]
@@ -137,6 +139,7 @@ def evaluate(
                     triggers[i].append(int(steps[i]))
                     grasped[i].append(bool(r.grasped))
                     flagged[i].append(failure_since[i] is not None)
+                    lags[i].append(float(r.attempt_lag))
                     if failure_since[i] is None:
                         unflagged_triggers[i] += 1
                     else:
@@ -189,6 +192,7 @@ def evaluate(
                     attempt_points=points[i],
                     attempt_grasped=grasped[i],
                     attempt_flagged=flagged[i],
+                    attempt_lag=lags[i],
                     success_point=success_points[i],
                     start_env_state=start_env[i],
                     first_failure_step=first_failure[i],
