@@ -42,7 +42,8 @@ class ActionSpace:
     ``rotation`` (absolute_ee only) is an axis-angle target span ``(lo, hi)``; ``state_rotation`` says where
     the observed orientation is in the state (same convention), ``None`` when the state has none (then the
     recovery rotates from the last commanded orientation). ``lift_axis`` indexes *within* ``position`` the
-    axis that is "up" (end-effector kinds only). ``gripper_open`` is the gripper command that opens it.
+    axis that is "up" (end-effector kinds only). ``gripper_open`` is the gripper command that opens it;
+    ``grasp_threshold`` how far from it a command counts as a grasp (:meth:`gripper_grasping`).
     """
 
     kind: str
@@ -56,6 +57,7 @@ class ActionSpace:
     gripper_open: float = -1.0
     lift_axis: int | None = None
     delta_scale: float = 1.0
+    grasp_threshold: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in ACTION_SPACES:
@@ -96,6 +98,8 @@ class ActionSpace:
                 raise ValueError("joint_position actions have no lift axis (no 'up' without forward kinematics)")
             if not 0 <= self.lift_axis < len(self.position):
                 raise ValueError(f"lift axis {self.lift_axis} is outside the {len(self.position)} position dims")
+        if not (self.grasp_threshold > 0 and torch.isfinite(torch.tensor(self.grasp_threshold))):
+            raise ValueError(f"grasp threshold must be a finite number > 0, got {self.grasp_threshold}")
         if not (self.delta_scale > 0 and torch.isfinite(torch.tensor(self.delta_scale))):
             raise ValueError(f"delta scale must be a finite number > 0, got {self.delta_scale}")
 
@@ -150,10 +154,10 @@ class ActionSpace:
             return None
         return (action[:, self.gripper] - self.gripper_open).abs() > 1e-6
 
-    def gripper_grasping(self, action: Tensor, threshold: float) -> Tensor | None:
-        """``[n]`` bool: does each action command a grasp, i.e. the gripper ``threshold`` or more away from
-        its open command? (A policy's own gripper outputs are never exactly the open value, so
+    def gripper_grasping(self, action: Tensor) -> Tensor | None:
+        """``[n]`` bool: does each action command a grasp, i.e. the gripper ``grasp_threshold`` or more away
+        from its open command? (A policy's own gripper outputs are never exactly the open value, so
         :meth:`gripper_closed` would call every one of them closed.) ``None`` without a gripper dim."""
         if self.gripper is None:
             return None
-        return (action[:, self.gripper] - self.gripper_open).abs() >= threshold
+        return (action[:, self.gripper] - self.gripper_open).abs() >= self.grasp_threshold

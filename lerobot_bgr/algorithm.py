@@ -36,6 +36,10 @@ from lerobot_bgr.telemetry import StepRecord
 
 Mode = Literal["base", "interval", "bgr_no_skew", "bgr"]
 MODES: tuple[str, ...] = ("base", "interval", "bgr_no_skew", "bgr")
+# Which steps of an attempt the progress test judges: "always" (the paper) or, beyond it, "before_grasp": only
+# until the attempt commands a grasp, so that a failed grasp is left to the base's own re-grasp and BGR recovers
+# only attempts whose approach stalls (docs/decisions.md).
+JUDGE_RULES: tuple[str, ...] = ("always", "before_grasp")
 STRIDE_PHASES: tuple[str, ...] = ("staggered", "aligned")  # which envs a strided monitor scores at a step
 
 
@@ -162,6 +166,7 @@ class BGRController:
         avoid_points: Tensor,
         *recovery_inputs: Tensor | None,
         remember: Tensor | None = None,
+        judge: Tensor | None = None,
     ) -> Tensor:
         """Lines 6-10 for one control step of every env; returns ``[num_envs]`` bool, triggered now.
 
@@ -173,7 +178,8 @@ class BGRController:
         for :class:`~lerobot_bgr.closed_loop.ClosedLoopRecovery` the observed state and the last action.
         ``remember`` (``[num_envs]`` bool, beyond the paper) says whose failure point may enter the avoidance
         set if it triggers now (None: every trigger's, the paper's Algorithm 1); a trigger that is not
-        remembered still recovers and counts.
+        remembered still recovers and counts. ``judge`` (``[num_envs]`` bool, beyond the paper) leaves out of
+        the test the envs it is False for, as if recovering (None: all, the paper).
         """
         triggered = torch.zeros(self.num_envs, dtype=torch.bool)
         if self.trigger is not None:
@@ -182,6 +188,8 @@ class BGRController:
                 judged &= self.values_due
             if self.max_recoveries is not None:
                 judged &= self.recoveries < self.max_recoveries
+            if judge is not None:
+                judged &= torch.as_tensor(judge).cpu()
             if self.needs_values and value_probs is None:
                 if judged.any():
                     raise ValueError("this controller's trigger is a ProgressMonitor: value_probs is required")

@@ -7,7 +7,7 @@ failure, ``num_samples`` for the others, all in one call — and keep the one fa
 failures (Eq. skew, in the action space's position units divided by ``skew_scale``; ``skew_points`` says
 which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going;
 ``avoid`` which failures are remembered: all, the paper's, or beyond it only those that came before the
-attempt commanded a grasp).
+attempt commanded a grasp; ``judge`` whether the test stops once an attempt commands a grasp, beyond it).
 
 The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
 that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
@@ -23,7 +23,7 @@ import torch
 from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
-from lerobot_bgr.algorithm import BGRController
+from lerobot_bgr.algorithm import JUDGE_RULES, BGRController
 from lerobot_bgr.closed_loop import ClosedLoopRecovery
 from lerobot_bgr.recovery import RetractRecovery
 from lerobot_bgr.skew import AVOID_RULES, SKEW_POINTS, strategy_points
@@ -63,7 +63,7 @@ class BGRStepLoop:
         heading_gain: float = 1.0,
         min_distance: float | None = None,
         avoid: str = "all",
-        grasp_threshold: float = 1.0,
+        judge: str = "always",
     ) -> None:
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
@@ -77,10 +77,13 @@ class BGRStepLoop:
             raise ValueError(f"min_distance must be > 0, got {min_distance}")
         if avoid not in AVOID_RULES:
             raise ValueError(f"unknown avoid rule {avoid!r}; expected one of {AVOID_RULES}")
-        if not grasp_threshold > 0:
-            raise ValueError(f"grasp_threshold must be > 0, got {grasp_threshold}")
-        if avoid == "before_grasp" and space.gripper is None:
-            raise ValueError("avoid='before_grasp' needs a gripper dim in the action space, to tell when a grasp began")
+        if judge not in JUDGE_RULES:
+            raise ValueError(f"unknown judge rule {judge!r}; expected one of {JUDGE_RULES}")
+        for name, rule in (("avoid", avoid), ("judge", judge)):
+            if rule == "before_grasp" and space.gripper is None:
+                raise ValueError(
+                    f"{name}='before_grasp' needs a gripper dim in the action space, to tell when a grasp began"
+                )
         rec = controller.recovery
         if rec is not None and not isinstance(rec, (ClosedLoopRecovery, RetractRecovery)):
             raise TypeError(f"unsupported recovery {type(rec).__name__}")
@@ -96,7 +99,7 @@ class BGRStepLoop:
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
         self.skew_points, self.heading_gain, self.min_distance = skew_points, heading_gain, min_distance
-        self.avoid, self.grasp_threshold = avoid, grasp_threshold
+        self.avoid, self.judge = avoid, judge
         # per env: has the current attempt (since the episode began or the last recovery) commanded a grasp?
         self.attempt_grasped = torch.zeros(n, dtype=torch.bool)
         # per env: the largest gap in the current attempt between a commanded position and the position observed
@@ -163,8 +166,9 @@ class BGRStepLoop:
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
         grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
         remember = ~grasped if self.avoid == "before_grasp" else None
+        judge = ~grasped if self.judge == "before_grasp" else None
         triggered = ctrl.observe(
-            value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember
+            value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember, judge=judge
         )
         self.cursor[triggered] = self.chunk_size
         self.attempt_grasped[triggered] = False  # the next attempt starts after the recovery
@@ -215,7 +219,7 @@ class BGRStepLoop:
             ids = acting.nonzero().flatten()
             actions[ids] = self.queue[ids, self.cursor[ids]]
             self.cursor[ids] += 1
-            grasping = sp.gripper_grasping(actions[ids], self.grasp_threshold)
+            grasping = sp.gripper_grasping(actions[ids])
             if grasping is not None:
                 self.attempt_grasped[ids] |= grasping
         if not torch.isfinite(actions).all():

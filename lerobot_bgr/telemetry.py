@@ -34,8 +34,8 @@ class StepRecord:
     recovery_outcome: str = ""
     position: tuple[float, ...] = ()
     # whether this attempt (since the episode began or the last recovery) had commanded a grasp before this
-    # step (the gripper ``grasp_threshold`` from open; False without a gripper dim): at a trigger, whether the
-    # attempt failed before or after it tried to grasp
+    # step (the gripper the action space's grasp_threshold from open; False without a gripper dim): at a
+    # trigger, whether the attempt failed before or after it tried to grasp
     grasped: bool = False
     # the largest distance in this attempt, before this step, between a commanded position and the position
     # observed one step later (state units): a robot held back by an obstacle lags its commands

@@ -142,9 +142,12 @@ def test_a_policy_gripper_output_counts_as_a_grasp_only_past_the_threshold():
     """A diffusion policy never outputs exactly the open command: -0.97 is still open, +0.9 a grasp."""
     space = ee()
     actions = torch.tensor([[0, 0, 0, -1.0], [0, 0, 0, -0.97], [0, 0, 0, 0.1], [0, 0, 0, 0.9]])
-    assert space.gripper_grasping(actions, 1.0).tolist() == [False, False, True, True]
+    assert space.gripper_grasping(actions).tolist() == [False, False, True, True]
+    assert ee(grasp_threshold=1.95).gripper_grasping(actions).tolist() == [False, False, False, False]
     assert space.gripper_closed(actions).tolist() == [False, True, True, True]  # the retract's exact test
-    assert ee(gripper=None).gripper_grasping(actions[:, :3], 1.0) is None
+    assert ee(gripper=None).gripper_grasping(actions[:, :3]) is None
+    with pytest.raises(ValueError, match="grasp threshold must be a finite number > 0"):
+        ee(grasp_threshold=0.0)
 
 
 def _attempt(loop, gripper: float, steps: int = 4) -> list:
@@ -185,8 +188,30 @@ def test_avoid_rules_are_checked_when_the_loop_is_built():
         _loop(ee(), avoid="never")
     with pytest.raises(ValueError, match="needs a gripper dim"):
         _loop(ee(gripper=None), avoid="before_grasp")
-    with pytest.raises(ValueError, match="grasp_threshold must be > 0"):
-        _loop(ee(), grasp_threshold=0.0)
+    with pytest.raises(ValueError, match="unknown judge rule"):
+        _loop(ee(), judge="sometimes")
+    with pytest.raises(ValueError, match="judge='before_grasp' needs a gripper dim"):
+        _loop(ee(gripper=None), judge="before_grasp")
+
+
+def test_judge_before_grasp_leaves_an_attempt_that_grasped_to_the_base():
+    """Beyond the paper (``judge``): once an attempt commands a grasp the test stops judging it, so a value
+    collapse after the grasp does not trigger; the next attempt (after a trigger before any grasp) is judged
+    afresh. The paper's rule triggers on both."""
+    cands = {g: torch.tensor([[[0.0, 0.0, 0.0, g]] * 3] * 4) for g in (0.9, -0.98)}
+    state, calm, drop = torch.zeros(1, 5), torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+    for judge, want in (("always", 1), ("before_grasp", 0)):
+        loop = _loop(ee(), num_samples=4, judge=judge)
+        for _ in range(4):
+            loop.step(state, calm, lambda i, c: cands[0.9][: int(c.sum())])
+        fired = sum(
+            bool(loop.step(state, drop, lambda i, c: cands[0.9][: int(c.sum())]).triggered[0]) for _ in range(30)
+        )
+        assert fired == want
+    loop = _loop(ee(), num_samples=4, judge="before_grasp")
+    recs = _attempt(loop, -0.98)  # never grasps: judged, triggers, recovers
+    assert sum(r.triggered for r in recs) == 1 and not loop.attempt_grasped[0]
 
 
 @pytest.mark.parametrize("kind,command,want", [("absolute_ee", 0.5, 0.5), ("delta_ee", 0.1, 0.1)])

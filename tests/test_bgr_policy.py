@@ -214,7 +214,7 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
 
 def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     policy, _, _ = make_bgr(
-        *ckpts, mode="bgr_no_skew", num_samples=3, skew={"min_distance": 0.05, "grasp_threshold": 0.5}
+        *ckpts, mode="bgr_no_skew", num_samples=3, skew={"min_distance": 0.05}, action_space={"grasp_threshold": 0.5}
     )
     policy.save_pretrained(tmp_path / "bgr")
     files = {p.relative_to(tmp_path / "bgr").as_posix() for p in (tmp_path / "bgr").rglob("*") if p.is_file()}
@@ -227,7 +227,7 @@ def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     loaded = BGRPolicy.from_pretrained(tmp_path / "bgr")
     assert loaded.config.num_samples == 3 and loaded.config.skew.min_distance == 0.05
     loop = loaded.make_step_loop(1)
-    assert (loop.min_distance, loop.grasp_threshold, loop.avoid) == (0.05, 0.5, "all")  # nested choices reach it
+    assert (loop.min_distance, loop.space.grasp_threshold) == (0.05, 0.5)  # nested choices reach the step loop
     for (k, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, msg=k)
 
@@ -316,7 +316,9 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
     "--policy.skew.min_distance=0": "--policy.skew.min_distance must be > 0",
     "--policy.skew.avoid=never": "--policy.skew.avoid must be one of all, before_grasp",
     "--policy.skew.avoid=before_grasp": "needs a gripper dim",  # the point robot has none
-    "--policy.skew.grasp_threshold=0": "--policy.skew.grasp_threshold must be > 0",
+    "--policy.action_space.grasp_threshold=0": "--policy.action_space.grasp_threshold must be > 0",
+    "--policy.judge=sometimes": "--policy.judge must be one of always, before_grasp",
+    "--policy.judge=before_grasp": "judge='before_grasp' needs a gripper dim",  # the point robot has none
     "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs a 'diffusion' one",
     "--policy.value_policy_path=/nonexistent": "value checkpoint /nonexistent does not exist",
 }

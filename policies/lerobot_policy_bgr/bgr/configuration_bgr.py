@@ -13,7 +13,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-from lerobot_bgr.algorithm import MODES, STRIDE_PHASES
+from lerobot_bgr.algorithm import JUDGE_RULES, MODES, STRIDE_PHASES
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
 from lerobot_policy_bgr.bgr.geometry import V1_FIELDS, ActionSpaceConfig, RecoveryConfig, SkewConfig, migrate_v1
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
@@ -94,6 +94,10 @@ class BGRConfig(PreTrainedConfig):
     # num_envs / s per step, the lowest per-step peak) or "aligned" (all envs every s-th step: one batched pass,
     # the lowest mean where batching pays, e.g. a camera value head over many envs or on a GPU)
     value_stride_phase: str = "staggered"
+    # which steps of an attempt the progress test judges: "always" (the paper); beyond it, "before_grasp" = only
+    # until the attempt commands a grasp (action_space.grasp_threshold), leaving a failed grasp to the base's own
+    # re-grasp and recovering only approaches that stall (docs/decisions.md). Needs a gripper dim
+    judge: str = "always"
     expected_progress_per_step: float | None = None  # None: 1 / mean demo length, recorded by the value head
     num_bins: int = DEFAULT_NUM_BINS
     interval_steps: int | None = None  # None: mean demo length + interval_buffer (the paper's tuning)
@@ -197,6 +201,8 @@ class BGRConfig(PreTrainedConfig):
         if self.value_stride_phase not in STRIDE_PHASES:
             phases = ", ".join(STRIDE_PHASES)
             raise ValueError(f"--policy.value_stride_phase must be one of {phases}, got {self.value_stride_phase!r}")
+        if self.judge not in JUDGE_RULES:
+            raise ValueError(f"--policy.judge must be one of {', '.join(JUDGE_RULES)}, got {self.judge!r}")
         if not (math.isfinite(self.n_std) and self.n_std >= 0):
             raise ValueError(f"--policy.n_std must be a finite number >= 0, got {self.n_std}")
         if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):

@@ -54,6 +54,9 @@ class ActionSpaceConfig:
     gripper_open: float | None = None  # the command that opens it
     lift_axis: int | None = None  # index within position_dims that is "up" (EE kinds); -1 = none
     delta_scale: float = 1.0  # delta_ee: position units (m) per action unit
+    # how far from gripper_open (action units) a command counts as a grasp (telemetry; skew.avoid and judge
+    # "before_grasp"): 1.0 is half the [-1, 1] span of robosuite's and SO-101's gripper command
+    grasp_threshold: float = 1.0
     # at build time, compare the demos' action and state ranges (the base's statistics) and refuse a
     # declaration they contradict (e.g. delta actions declared absolute); false turns the check off
     check_ranges: bool = True
@@ -67,6 +70,8 @@ class ActionSpaceConfig:
                 raise ValueError(f"--policy.action_space.{name} must be [lo, hi] or [], got {list(span)}")
         if not self.delta_scale > 0:
             raise ValueError(f"--policy.action_space.delta_scale must be > 0, got {self.delta_scale}")
+        if not self.grasp_threshold > 0:
+            raise ValueError(f"--policy.action_space.grasp_threshold must be > 0, got {self.grasp_threshold}")
         if self.type != "delta_ee" and self.delta_scale != 1.0:
             raise ValueError(f"--policy.action_space.delta_scale is only for delta_ee actions, not {self.type}")
 
@@ -128,6 +133,7 @@ class ActionSpaceConfig:
                 gripper_open=float(gripper_open),
                 lift_axis=None if lift < 0 else lift,
                 delta_scale=self.delta_scale,
+                grasp_threshold=self.grasp_threshold,
             )
         except ValueError as e:
             raise ValueError(
@@ -240,9 +246,6 @@ class SkewConfig:
     # those of attempts that had not yet commanded a grasp (a blocked approach: change strategy), while one that
     # grasped and then failed is retried freely (a failed execution; docs/decisions.md). Needs a gripper dim
     avoid: str = "all"
-    # how far from its open command (action units) the gripper counts as commanded to grasp; 1.0 is half the
-    # [-1, 1] span of robosuite's and SO-101's grasp command (telemetry records it under any avoid rule)
-    grasp_threshold: float = 1.0
 
     def validate(self) -> None:
         if self.scale is not None and not all(s > 0 for s in self.scale):
@@ -255,8 +258,6 @@ class SkewConfig:
             raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
         if self.avoid not in AVOID_RULES:
             raise ValueError(f"--policy.skew.avoid must be one of {', '.join(AVOID_RULES)}, got {self.avoid!r}")
-        if not self.grasp_threshold > 0:
-            raise ValueError(f"--policy.skew.grasp_threshold must be > 0, got {self.grasp_threshold}")
 
 
 # Flat fields of config version 1 and where they live now.

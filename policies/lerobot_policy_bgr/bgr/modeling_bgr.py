@@ -249,7 +249,7 @@ class BGRPolicy(PreTrainedPolicy):
             heading_gain=self.config.skew.heading_gain,
             min_distance=self.config.skew.min_distance,
             avoid=self.config.skew.avoid,
-            grasp_threshold=self.config.skew.grasp_threshold,
+            judge=self.config.judge,
         )
 
     def _require_action_space(self) -> ActionSpace:
