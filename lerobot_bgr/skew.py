@@ -13,11 +13,12 @@ def _check_finite(x: Tensor, name: str) -> None:
 
 # Which points of a candidate Eq. (skew) compares with the failure points (see :func:`strategy_points`).
 SKEW_POINTS = ("chunk", "end", "heading")
-# Which detected failures enter the avoidance set: "all" (the paper's Algorithm 1) or, beyond it,
-# "before_grasp": only those of attempts that failed before they commanded a grasp (the approach failed, so
-# the strategy should change); an attempt that grasped and then failed is a failed execution of a strategy
-# that may work on another draw, and is retried without being avoided (docs/decisions.md).
-AVOID_RULES = ("all", "before_grasp")
+# Which detected failures enter the avoidance set: "all" (the paper's Algorithm 1) or, beyond it, only those
+# that look like a failed strategy rather than a failed execution of one (docs/decisions.md): "before_grasp",
+# attempts cut before they commanded a grasp (the approach failed); "obstructed", attempts in which the robot
+# lagged its commanded position by more than a set distance (something held it back, e.g. a blocked handle).
+# The others are retried without being avoided: the same strategy may work on another draw.
+AVOID_RULES = ("all", "before_grasp", "obstructed")
 
 
 def strategy_points(points: Tensor, mode: str = "chunk", heading_gain: float = 1.0) -> Tensor:

@@ -7,7 +7,8 @@ failure, ``num_samples`` for the others, all in one call — and keep the one fa
 failures (Eq. skew, in the action space's position units divided by ``skew_scale``; ``skew_points`` says
 which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going;
 ``avoid`` which failures are remembered: all, the paper's, or beyond it only those that came before the
-attempt commanded a grasp; ``judge`` whether the test stops once an attempt commands a grasp, beyond it).
+attempt commanded a grasp, or those in which the robot lagged its commands by over ``obstruction_lag``;
+``judge`` whether the test stops once an attempt commands a grasp, beyond it).
 
 The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
 that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
@@ -64,6 +65,7 @@ class BGRStepLoop:
         min_distance: float | None = None,
         avoid: str = "all",
         judge: str = "always",
+        obstruction_lag: float | None = None,
     ) -> None:
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
@@ -77,6 +79,8 @@ class BGRStepLoop:
             raise ValueError(f"min_distance must be > 0, got {min_distance}")
         if avoid not in AVOID_RULES:
             raise ValueError(f"unknown avoid rule {avoid!r}; expected one of {AVOID_RULES}")
+        if avoid == "obstructed" and not (obstruction_lag is not None and obstruction_lag > 0):
+            raise ValueError(f"avoid='obstructed' needs an obstruction_lag > 0 (state units), got {obstruction_lag}")
         if judge not in JUDGE_RULES:
             raise ValueError(f"unknown judge rule {judge!r}; expected one of {JUDGE_RULES}")
         for name, rule in (("avoid", avoid), ("judge", judge)):
@@ -99,7 +103,7 @@ class BGRStepLoop:
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
         self.skew_points, self.heading_gain, self.min_distance = skew_points, heading_gain, min_distance
-        self.avoid, self.judge = avoid, judge
+        self.avoid, self.judge, self.obstruction_lag = avoid, judge, obstruction_lag
         # per env: has the current attempt (since the episode began or the last recovery) commanded a grasp?
         self.attempt_grasped = torch.zeros(n, dtype=torch.bool)
         # per env: the largest gap in the current attempt between a commanded position and the position observed
@@ -165,7 +169,7 @@ class BGRStepLoop:
 
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
         grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
-        remember = ~grasped if self.avoid == "before_grasp" else None
+        remember = {"before_grasp": ~grasped, "obstructed": lag > (self.obstruction_lag or 0.0)}.get(self.avoid)
         judge = ~grasped if self.judge == "before_grasp" else None
         triggered = ctrl.observe(
             value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember, judge=judge

@@ -228,3 +228,20 @@ def test_telemetry_reports_how_far_a_held_robot_lags_its_commands(kind, command,
         records.append(loop.step(state, drop, lambda i, c: cands).records[0])
     assert records[-1].triggered and records[-1].attempt_lag == pytest.approx(want)
     assert float(loop.attempt_lag[0]) == 0.0  # the next attempt starts from nothing
+
+
+@pytest.mark.parametrize("command,remembered", [(0.0, 0), (0.5, 1)])
+def test_avoid_obstructed_remembers_only_attempts_that_lagged_their_commands(command, remembered):
+    """Beyond the paper (``skew.avoid=obstructed``): a robot held in place while commanded 0.5 away was
+    obstructed (remembered); one that followed its commands failed some other way (retried, not avoided)."""
+    loop = _loop(ee(), num_samples=4, avoid="obstructed", obstruction_lag=0.1)
+    cands = torch.tensor([[[command, 0.0, 0.0, -1.0]] * 3] * 4)
+    state, calm, drop = torch.zeros(1, 5), torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+    for _ in range(4):
+        loop.step(state, calm, lambda i, c: cands[: int(c.sum())])
+    while not loop.controller.recovering.any():
+        loop.step(state, drop, lambda i, c: cands[: int(c.sum())])
+    assert int(loop.controller.memory.counts[0]) == remembered and int(loop.controller.recoveries[0]) == 1
+    with pytest.raises(ValueError, match="needs an obstruction_lag > 0"):
+        _loop(ee(), avoid="obstructed")

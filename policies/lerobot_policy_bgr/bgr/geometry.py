@@ -242,10 +242,14 @@ class SkewConfig:
     # units above, metres for end-effector kinds) = the first of the N i.i.d. candidates whose judged points all
     # stay that far from every failure point (a typical draw that avoids them), the farthest only if none does
     min_distance: float | None = None
-    # which detected failures are remembered and avoided: "all" (the paper); beyond it, "before_grasp" = only
-    # those of attempts that had not yet commanded a grasp (a blocked approach: change strategy), while one that
-    # grasped and then failed is retried freely (a failed execution; docs/decisions.md). Needs a gripper dim
+    # which detected failures are remembered and avoided: "all" (the paper); beyond it, only those that look
+    # like a failed strategy (docs/decisions.md), the rest retried freely as failed executions: "before_grasp" =
+    # attempts cut before they commanded a grasp (needs a gripper dim); "obstructed" = attempts in which the
+    # robot lagged its commanded position by more than obstruction_lag (held back, e.g. at a blocked handle)
     avoid: str = "all"
+    # "obstructed" only: the lag (state units, metres for end-effector kinds) that counts as held back; set it
+    # above your robot's lag in free motion (CaddyGrasp's base: about 0.03 m)
+    obstruction_lag: float | None = None
 
     def validate(self) -> None:
         if self.scale is not None and not all(s > 0 for s in self.scale):
@@ -258,6 +262,10 @@ class SkewConfig:
             raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
         if self.avoid not in AVOID_RULES:
             raise ValueError(f"--policy.skew.avoid must be one of {', '.join(AVOID_RULES)}, got {self.avoid!r}")
+        if self.obstruction_lag is not None and not self.obstruction_lag > 0:
+            raise ValueError(f"--policy.skew.obstruction_lag must be > 0, got {self.obstruction_lag}")
+        if self.avoid == "obstructed" and self.obstruction_lag is None:
+            raise ValueError("--policy.skew.avoid=obstructed needs --policy.skew.obstruction_lag (state units)")
 
 
 # Flat fields of config version 1 and where they live now.
