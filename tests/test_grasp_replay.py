@@ -1,0 +1,57 @@
+"""benchmarks/grasp_replay.py: the grasp step, the command-to-position lag and the per-rule counts it replays."""
+
+import importlib.util
+from argparse import Namespace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("grasp_replay", ROOT / "benchmarks" / "grasp_replay.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_grasp_step_and_lag_match_the_step_loop_definitions():
+    gr = _script()
+    acts = np.array([[0.0, 0, 0, -1.0], [0.1, 0, 0, -0.9], [0.2, 0, 0, 0.5], [0.2, 0, 0, 1.0]])
+    states = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.1, 0, 0], [0.1, 0, 0]])  # follows a step late, then held
+    assert gr.grasp_step(acts, -1, 1.0) == 2  # -0.9 is still open; 0.5 is 1.5 from the first command
+    assert gr.grasp_step(acts, -1, 2.5) is None
+    np.testing.assert_allclose(gr.lags(acts, states, [0, 1, 2]), [0.0, 0.0, 0.0, 0.1])
+
+
+def test_before_grasp_judges_only_up_to_the_grasp_and_the_summary_counts_rules():
+    """A trace whose value collapses late triggers under ``always`` only when the grasp came first."""
+    gr = _script()
+    T, B = 40, 50
+    calm = torch.zeros(T, B)
+    calm[torch.arange(T), torch.arange(T)] = 1.0  # V rises one bin (0.02) per step, twice the expected pace
+    trace = calm.clone()
+    trace[30:] = 0.0
+    trace[30:, 0] = 1.0  # V falls to 0 at step 30
+    monitor = {"expected_progress_per_step": 0.01, "k": 5, "n_std": 2.0, "progress_ratio": 1.0, "num_bins": B}
+    args = Namespace(gripper_dim=-1, grasp_threshold=1.0, position_dims=[0, 1, 2])
+    states = np.zeros((T, 3))
+    early, late = np.zeros((T, 4)), np.zeros((T, 4))
+    early[:, 3], late[:, 3] = -1.0, -1.0
+    early[10:, 3] = 1.0  # grasped at step 10
+    late[35:, 3] = 1.0  # grasps only after the collapse
+    late[:, 0] = 0.2  # commanded 0.2 away, held at 0: lag 0.2
+    a, b = gr.replay(calm, early, states, monitor, args), gr.replay(trace, early, states, monitor, args)
+    assert a["always"] is None and b["always"] is not None and b["before_grasp"] is None
+    c = gr.replay(trace, late, states, monitor, args)
+    assert c["always"] == c["before_grasp"] is not None and not c["trigger"]["grasped"]
+    assert c["trigger"]["lag"] == 0.2 and b["trigger"]["grasped"] and b["trigger"]["lag"] == 0.0
+    rows = [b | {"success": True, "onset": None}, c | {"success": False, "onset": 20}]
+    s = gr.summarise(rows, [0.1, 0.3])
+    assert s["always"]["successes_cut"] == 1 and s["before_grasp"]["successes_cut"] == 0
+    assert s["always"]["caught_after_onset"] == s["before_grasp"]["caught_after_onset"] == 1
+    assert s["triggers_flagged"]["remembered_by_before_grasp"] == 1
+    assert s["triggers_flagged"]["remembered_by_obstructed"] == {"0.1": 1, "0.3": 0}
+    assert s["triggers_unflagged"]["remembered_by_before_grasp"] == 0  # it had grasped
