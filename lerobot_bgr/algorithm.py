@@ -38,8 +38,9 @@ Mode = Literal["base", "interval", "bgr_no_skew", "bgr"]
 MODES: tuple[str, ...] = ("base", "interval", "bgr_no_skew", "bgr")
 # Which steps of an attempt the progress test judges: "always" (the paper) or, beyond it, "before_grasp": only
 # until the attempt commands a grasp, so that a failed grasp is left to the base's own re-grasp and BGR recovers
-# only attempts whose approach stalls (docs/decisions.md).
-JUDGE_RULES: tuple[str, ...] = ("always", "before_grasp")
+# only attempts whose approach stalls; "before_grasp_or_obstructed": also after the grasp once the robot has
+# lagged its commands (something holds it back, e.g. a blocked handle), see docs/decisions.md.
+JUDGE_RULES: tuple[str, ...] = ("always", "before_grasp", "before_grasp_or_obstructed")
 STRIDE_PHASES: tuple[str, ...] = ("staggered", "aligned")  # which envs a strided monitor scores at a step
 
 
@@ -178,8 +179,8 @@ class BGRController:
         for :class:`~lerobot_bgr.closed_loop.ClosedLoopRecovery` the observed state and the last action.
         ``remember`` (``[num_envs]`` bool, beyond the paper) says whose failure point may enter the avoidance
         set if it triggers now (None: every trigger's, the paper's Algorithm 1); a trigger that is not
-        remembered still recovers and counts. ``judge`` (``[num_envs]`` bool, beyond the paper) leaves out of
-        the test the envs it is False for, as if recovering (None: all, the paper).
+        remembered still recovers and counts. ``judge`` (``[num_envs]`` bool, beyond the paper) says which
+        envs may trigger now (None: all, the paper); the monitor still reads the others' values.
         """
         triggered = torch.zeros(self.num_envs, dtype=torch.bool)
         if self.trigger is not None:
@@ -188,14 +189,17 @@ class BGRController:
                 judged &= self.values_due
             if self.max_recoveries is not None:
                 judged &= self.recoveries < self.max_recoveries
-            if judge is not None:
-                judged &= torch.as_tensor(judge).cpu()
             if self.needs_values and value_probs is None:
                 if judged.any():
                     raise ValueError("this controller's trigger is a ProgressMonitor: value_probs is required")
                 self.trigger.idle()
             else:
-                triggered = self.trigger.update(value_probs, active=judged).cpu()
+                if judge is None:
+                    triggered = self.trigger.update(value_probs, active=judged).cpu()
+                elif isinstance(self.trigger, ProgressMonitor):
+                    triggered = self.trigger.update(value_probs, active=judged, judge=judge).cpu()
+                else:
+                    raise ValueError("judge rules gate the progress test; this controller has no ProgressMonitor")
             ids = triggered.nonzero().flatten()
             if ids.numel():
                 kept = ids if remember is None else ids[torch.as_tensor(remember).cpu()[ids]]

@@ -103,10 +103,12 @@ class ProgressMonitor:
         """How many distributions each env's current attempt holds."""
         return self._count.clone()
 
-    def update(self, p: Tensor, active: Tensor | None = None) -> Tensor:
+    def update(self, p: Tensor, active: Tensor | None = None, judge: Tensor | None = None) -> Tensor:
         """Push one value distribution per env; returns which envs triggered at this step.
 
         ``active`` (bool ``[num_envs]``) leaves the other envs untouched, e.g. those that are recovering.
+        ``judge`` (bool ``[num_envs]``, default all) says which active envs may trigger; the others' values
+        still enter their history, so the test stays ``k`` steps wide when judging resumes.
         """
         if not isinstance(p, Tensor) or p.ndim != 2:
             raise ValueError(f"p must be a [num_envs, num_bins] tensor, got {getattr(p, 'shape', type(p))}")
@@ -148,6 +150,8 @@ class ProgressMonitor:
             ub = upper_bound_unchecked(p[r], past, self.n_std)  # p was validated above; history holds validated rows
             self.last_upper_bound[r] = ub.to(self.last_upper_bound.dtype)
             triggered[r] = ub < self.threshold.to(p.device)[r].to(ub.dtype)
+            if judge is not None:
+                triggered &= torch.as_tensor(judge, dtype=torch.bool, device=p.device)
         self._count[triggered] = 0
         return triggered
 

@@ -8,7 +8,7 @@ failures (Eq. skew, in the action space's position units divided by ``skew_scale
 which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going;
 ``avoid`` which failures are remembered: all, the paper's, or beyond it only those that came before the
 attempt commanded a grasp, or those in which the robot lagged its commands by over ``obstruction_lag``;
-``judge`` whether the test stops once an attempt commands a grasp, beyond it).
+``judge`` whether the test stops once an attempt commands a grasp (unless the robot lags), beyond it).
 
 The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
 that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
@@ -79,12 +79,12 @@ class BGRStepLoop:
             raise ValueError(f"min_distance must be > 0, got {min_distance}")
         if avoid not in AVOID_RULES:
             raise ValueError(f"unknown avoid rule {avoid!r}; expected one of {AVOID_RULES}")
-        if avoid == "obstructed" and not (obstruction_lag is not None and obstruction_lag > 0):
-            raise ValueError(f"avoid='obstructed' needs an obstruction_lag > 0 (state units), got {obstruction_lag}")
         if judge not in JUDGE_RULES:
             raise ValueError(f"unknown judge rule {judge!r}; expected one of {JUDGE_RULES}")
         for name, rule in (("avoid", avoid), ("judge", judge)):
-            if rule == "before_grasp" and space.gripper is None:
+            if "obstructed" in rule and not (obstruction_lag is not None and obstruction_lag > 0):
+                raise ValueError(f"{name}={rule!r} needs an obstruction_lag > 0 (state units), got {obstruction_lag}")
+            if rule.startswith("before_grasp") and space.gripper is None:
                 raise ValueError(
                     f"{name}='before_grasp' needs a gripper dim in the action space, to tell when a grasp began"
                 )
@@ -169,8 +169,9 @@ class BGRStepLoop:
 
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
         grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
-        remember = {"before_grasp": ~grasped, "obstructed": lag > (self.obstruction_lag or 0.0)}.get(self.avoid)
-        judge = ~grasped if self.judge == "before_grasp" else None
+        obstructed = lag > (self.obstruction_lag or 0.0)
+        remember = {"before_grasp": ~grasped, "obstructed": obstructed}.get(self.avoid)
+        judge = {"before_grasp": ~grasped, "before_grasp_or_obstructed": ~grasped | obstructed}.get(self.judge)
         triggered = ctrl.observe(
             value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember, judge=judge
         )

@@ -245,3 +245,19 @@ def test_avoid_obstructed_remembers_only_attempts_that_lagged_their_commands(com
     assert int(loop.controller.memory.counts[0]) == remembered and int(loop.controller.recoveries[0]) == 1
     with pytest.raises(ValueError, match="needs an obstruction_lag > 0"):
         _loop(ee(), avoid="obstructed")
+
+
+@pytest.mark.parametrize("command,fires", [(0.0, False), (0.5, True)])
+def test_judge_before_grasp_or_obstructed_judges_a_grasp_only_while_the_robot_is_held_back(command, fires):
+    """After a grasp, the test may trigger only once the robot lags its commands (held by a barrier): a held
+    attempt whose value collapses is cut; one that follows its commands is left to the base."""
+    loop = _loop(ee(), num_samples=4, judge="before_grasp_or_obstructed", obstruction_lag=0.1)
+    cands = torch.tensor([[[command, 0.0, 0.0, 0.9]] * 3] * 4)  # grasping from the first step
+    state, calm, drop = torch.zeros(1, 5), torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+    for _ in range(4):
+        loop.step(state, calm, lambda i, c: cands[: int(c.sum())])
+    fired = any(bool(loop.step(state, drop, lambda i, c: cands[: int(c.sum())]).triggered[0]) for _ in range(30))
+    assert fired == fires
+    with pytest.raises(ValueError, match="judge='before_grasp_or_obstructed' needs an obstruction_lag > 0"):
+        _loop(ee(), judge="before_grasp_or_obstructed")

@@ -315,11 +315,12 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
     "--policy.skew.heading_gain=-1": "--policy.skew.heading_gain must be >= 0",
     "--policy.skew.min_distance=0": "--policy.skew.min_distance must be > 0",
     "--policy.skew.avoid=never": "--policy.skew.avoid must be one of all, before_grasp, obstructed",
-    "--policy.skew.avoid=obstructed": "--policy.skew.avoid=obstructed needs --policy.skew.obstruction_lag",
-    "--policy.skew.obstruction_lag=-0.1": "--policy.skew.obstruction_lag must be > 0",
+    "--policy.skew.avoid=obstructed": "--policy.skew.avoid=obstructed needs --policy.action_space.obstruction_lag",
+    "--policy.action_space.obstruction_lag=-0.1": "--policy.action_space.obstruction_lag must be > 0",
+    "--policy.judge=before_grasp_or_obstructed": "needs --policy.action_space.obstruction_lag",
     "--policy.skew.avoid=before_grasp": "needs a gripper dim",  # the point robot has none
     "--policy.action_space.grasp_threshold=0": "--policy.action_space.grasp_threshold must be > 0",
-    "--policy.judge=sometimes": "--policy.judge must be one of always, before_grasp",
+    "--policy.judge=sometimes": "--policy.judge must be one of always, before_grasp, before_grasp_or_obstructed",
     "--policy.judge=before_grasp": "judge='before_grasp' needs a gripper dim",  # the point robot has none
     "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs a 'diffusion' one",
     "--policy.value_policy_path=/nonexistent": "value checkpoint /nonexistent does not exist",

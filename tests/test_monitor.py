@@ -64,6 +64,18 @@ def test_envs_are_independent_and_active_mask():
     assert m.steps_in_attempt.tolist() == [0, 0, 6]
 
 
+def test_an_env_not_judged_keeps_its_history_and_triggers_on_the_window_once_judged_again():
+    """``judge`` (beyond the paper): a stalled env that may not trigger keeps feeding its history (no restart), so
+    the first step it is judged again compares with the value k steps before, and it triggers at once."""
+    k = 5
+    m = ProgressMonitor(expected_progress_per_step=1 / T, k=k, num_envs=2)
+    held = torch.tensor([False, True])
+    fired = [m.update(gaussian_bins([0.0, 0.0]), judge=held).tolist() for _ in range(3 * k)]
+    assert all(f == [False, True] or f == [False, False] for f in fired) and fired[k] == [False, True]
+    assert m.steps_in_attempt[0] == 3 * k  # fed every step, never restarted
+    assert m.update(gaussian_bins([0.0, 0.0]))[0]  # judged again: the stall is seen without k more steps
+
+
 def test_per_env_rates_and_ratio_scale_threshold():
     m = ProgressMonitor(expected_progress_per_step=torch.tensor([0.01, 0.02]), k=10, num_envs=2, progress_ratio=0.5)
     torch.testing.assert_close(m.threshold, torch.tensor([0.05, 0.10]))

@@ -94,9 +94,10 @@ class BGRConfig(PreTrainedConfig):
     # num_envs / s per step, the lowest per-step peak) or "aligned" (all envs every s-th step: one batched pass,
     # the lowest mean where batching pays, e.g. a camera value head over many envs or on a GPU)
     value_stride_phase: str = "staggered"
-    # which steps of an attempt the progress test judges: "always" (the paper); beyond it, "before_grasp" = only
-    # until the attempt commands a grasp (action_space.grasp_threshold), leaving a failed grasp to the base's own
-    # re-grasp and recovering only approaches that stall (docs/decisions.md). Needs a gripper dim
+    # which steps of an attempt the progress test may trigger at: "always" (the paper); beyond it, "before_grasp"
+    # = only until the attempt commands a grasp (action_space.grasp_threshold), leaving a failed grasp to the
+    # base's own re-grasp and recovering only approaches that stall; "before_grasp_or_obstructed" = also after
+    # it once the robot lags its commands by action_space.obstruction_lag (docs/decisions.md). Need a gripper dim
     judge: str = "always"
     expected_progress_per_step: float | None = None  # None: 1 / mean demo length, recorded by the value head
     num_bins: int = DEFAULT_NUM_BINS
@@ -203,6 +204,9 @@ class BGRConfig(PreTrainedConfig):
             raise ValueError(f"--policy.value_stride_phase must be one of {phases}, got {self.value_stride_phase!r}")
         if self.judge not in JUDGE_RULES:
             raise ValueError(f"--policy.judge must be one of {', '.join(JUDGE_RULES)}, got {self.judge!r}")
+        for flag, rule in (("--policy.judge", self.judge), ("--policy.skew.avoid", self.skew.avoid)):
+            if "obstructed" in rule and self.action_space.obstruction_lag is None:
+                raise ValueError(f"{flag}={rule} needs --policy.action_space.obstruction_lag (state units, e.g. m)")
         if not (math.isfinite(self.n_std) and self.n_std >= 0):
             raise ValueError(f"--policy.n_std must be a finite number >= 0, got {self.n_std}")
         if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):

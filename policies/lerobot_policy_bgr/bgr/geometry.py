@@ -57,6 +57,10 @@ class ActionSpaceConfig:
     # how far from gripper_open (action units) a command counts as a grasp (telemetry; skew.avoid and judge
     # "before_grasp"): 1.0 is half the [-1, 1] span of robosuite's and SO-101's gripper command
     grasp_threshold: float = 1.0
+    # the lag of the observed position behind the commanded one (state units: metres for end-effector kinds)
+    # above which the robot counts as held back (skew.avoid=obstructed, judge=before_grasp_or_obstructed); set it
+    # above your robot's lag in free motion (the kept CaddyGrasp base: about 0.03 m). None: not set
+    obstruction_lag: float | None = None
     # at build time, compare the demos' action and state ranges (the base's statistics) and refuse a
     # declaration they contradict (e.g. delta actions declared absolute); false turns the check off
     check_ranges: bool = True
@@ -72,6 +76,8 @@ class ActionSpaceConfig:
             raise ValueError(f"--policy.action_space.delta_scale must be > 0, got {self.delta_scale}")
         if not self.grasp_threshold > 0:
             raise ValueError(f"--policy.action_space.grasp_threshold must be > 0, got {self.grasp_threshold}")
+        if self.obstruction_lag is not None and not self.obstruction_lag > 0:
+            raise ValueError(f"--policy.action_space.obstruction_lag must be > 0, got {self.obstruction_lag}")
         if self.type != "delta_ee" and self.delta_scale != 1.0:
             raise ValueError(f"--policy.action_space.delta_scale is only for delta_ee actions, not {self.type}")
 
@@ -245,11 +251,9 @@ class SkewConfig:
     # which detected failures are remembered and avoided: "all" (the paper); beyond it, only those that look
     # like a failed strategy (docs/decisions.md), the rest retried freely as failed executions: "before_grasp" =
     # attempts cut before they commanded a grasp (needs a gripper dim); "obstructed" = attempts in which the
-    # robot lagged its commanded position by more than obstruction_lag (held back, e.g. at a blocked handle)
+    # robot lagged its commanded position by more than action_space.obstruction_lag (held back, e.g. at a
+    # blocked handle)
     avoid: str = "all"
-    # "obstructed" only: the lag (state units, metres for end-effector kinds) that counts as held back; set it
-    # above your robot's lag in free motion (CaddyGrasp's base: about 0.03 m)
-    obstruction_lag: float | None = None
 
     def validate(self) -> None:
         if self.scale is not None and not all(s > 0 for s in self.scale):
@@ -262,10 +266,7 @@ class SkewConfig:
             raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
         if self.avoid not in AVOID_RULES:
             raise ValueError(f"--policy.skew.avoid must be one of {', '.join(AVOID_RULES)}, got {self.avoid!r}")
-        if self.obstruction_lag is not None and not self.obstruction_lag > 0:
-            raise ValueError(f"--policy.skew.obstruction_lag must be > 0, got {self.obstruction_lag}")
-        if self.avoid == "obstructed" and self.obstruction_lag is None:
-            raise ValueError("--policy.skew.avoid=obstructed needs --policy.skew.obstruction_lag (state units)")
+
 
 
 # Flat fields of config version 1 and where they live now.

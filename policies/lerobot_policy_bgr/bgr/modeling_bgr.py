@@ -250,7 +250,7 @@ class BGRPolicy(PreTrainedPolicy):
             min_distance=self.config.skew.min_distance,
             avoid=self.config.skew.avoid,
             judge=self.config.judge,
-            obstruction_lag=self.config.skew.obstruction_lag,
+            obstruction_lag=self.config.action_space.obstruction_lag,
         )
 
     def _require_action_space(self) -> ActionSpace:
