@@ -13,7 +13,9 @@ value head's trace of each, under the two ``--policy.judge`` rules:
 
 * ``always`` (the paper): the first trigger anywhere;
 * ``before_grasp``: the first trigger at a step no grasp had been commanded before (the gripper
-  ``--grasp-threshold`` or more from its first, open, command), so a failed grasp is left to the base.
+  ``--grasp-threshold`` or more from its first, open, command), so a failed grasp is left to the base;
+* ``before_grasp_or_obstructed@L``: also after the grasp once the robot's lag behind its commands exceeded ``L``
+  (``--obstruction-lag``; the monitor reads every value either way, as the policy's does).
 
 Per split: the successes each rule cuts (the base went on to succeed), and the flagged failures it catches after
 their onset, with the delay. For the ``always`` rule's triggers it also says what each ``--policy.skew.avoid``
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 
 from lerobot_bgr.calibration import first_trigger
+from lerobot_bgr.progress import upper_bound_unchecked
 from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
 
 
@@ -60,22 +63,45 @@ def lags(actions: np.ndarray, states: np.ndarray, dims: list[int]) -> np.ndarray
     return out
 
 
+def shortfalls(trace, monitor: dict) -> np.ndarray:
+    """``[T]`` bool: where the progress test finds a confident shortfall, its history never restarted (what a
+    monitor that reads every value but may not trigger at every step sees)."""
+    k = monitor["k"]
+    out = np.zeros(len(trace), bool)
+    if len(trace) > k:
+        ub = upper_bound_unchecked(trace[k:].double(), trace[:-k].double(), monitor["n_std"])
+        thr = monitor["progress_ratio"] * k * monitor["expected_progress_per_step"]
+        out[k:] = (ub < thr).numpy()
+    return out
+
+
+def first_allowed(short: np.ndarray, allowed: np.ndarray) -> int | None:
+    hit = np.flatnonzero(short & allowed)
+    return int(hit[0]) if hit.size else None
+
+
 def replay(trace, actions, states, monitor: dict, args) -> dict:
+    """The first trigger under each judge rule (``before_grasp_or_obstructed@L`` for each ``--obstruction-lag``),
+    and at the paper's first trigger whether the attempt had grasped and its largest lag."""
     g = grasp_step(actions, args.gripper_dim, args.grasp_threshold)
     t_always = first_trigger(trace, monitor)
-    t_before = first_trigger(trace[: g + 1], monitor) if g is not None else t_always
     lag = lags(actions, states, args.position_dims)
+    short = shortfalls(trace, monitor)
+    before = np.arange(len(trace)) <= (len(trace) if g is None else g)
+    rules = {"always": t_always, "before_grasp": first_allowed(short, before)}
+    for x in args.obstruction_lag:
+        rules[f"before_grasp_or_obstructed@{x}"] = first_allowed(short, before | (np.maximum.accumulate(lag) > x))
     at = {}
     if t_always is not None:
         at = {"grasped": g is not None and g < t_always, "lag": float(lag[: t_always + 1].max())}
-    return {"grasp_step": g, "always": t_always, "before_grasp": t_before, "trigger": at}
+    return {"grasp_step": g, **rules, "trigger": at}
 
 
 def summarise(rows: list[dict], lag_thresholds: list[float]) -> dict:
     out = {}
     successes = [r for r in rows if r["success"]]
     flagged = [r for r in rows if r["onset"] is not None]
-    for rule in ("always", "before_grasp"):
+    for rule in [key for key in rows[0] if key == "always" or key.startswith("before_grasp")]:
         delays = [r[rule] - r["onset"] for r in flagged if r[rule] is not None and r[rule] >= r["onset"]]
         out[rule] = {
             "successes": len(successes),
@@ -128,7 +154,7 @@ def main() -> None:
             rows.append(row | {"success": outcomes["success"][i], "onset": outcomes["first_failure_step"][i]})
         result[name] = summarise(rows, args.obstruction_lag) | {"rollouts": folder, "episodes": rows}
         s = result[name]
-        for rule in ("always", "before_grasp"):
+        for rule in [key for key in s if key == "always" or key.startswith("before_grasp")]:
             r = s[rule]
             delay = "–" if r["delay_mean"] is None else f"{r['delay_mean']:.1f}"
             print(f"{name} judge={rule}: cuts {r['successes_cut']} of {r['successes']} successes; catches "
