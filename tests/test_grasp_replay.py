@@ -36,7 +36,7 @@ def test_before_grasp_judges_only_up_to_the_grasp_and_the_summary_counts_rules()
     trace[30:] = 0.0
     trace[30:, 0] = 1.0  # V falls to 0 at step 30
     monitor = {"expected_progress_per_step": 0.01, "k": 5, "n_std": 2.0, "progress_ratio": 1.0, "num_bins": B}
-    args = Namespace(gripper_dim=-1, grasp_threshold=1.0, position_dims=[0, 1, 2])
+    args = Namespace(gripper_dim=-1, grasp_threshold=1.0, position_dims=[0, 1, 2], obstruction_lag=[0.1])
     states = np.zeros((T, 3))
     early, late = np.zeros((T, 4)), np.zeros((T, 4))
     early[:, 3], late[:, 3] = -1.0, -1.0
@@ -48,6 +48,12 @@ def test_before_grasp_judges_only_up_to_the_grasp_and_the_summary_counts_rules()
     c = gr.replay(trace, late, states, monitor, args)
     assert c["always"] == c["before_grasp"] is not None and not c["trigger"]["grasped"]
     assert c["trigger"]["lag"] == 0.2 and b["trigger"]["grasped"] and b["trigger"]["lag"] == 0.0
+    # after the grasp only a held-back robot is judged: b follows its commands (lag 0), c lags 0.2
+    assert b["before_grasp_or_obstructed@0.1"] is None and c["before_grasp_or_obstructed@0.1"] == c["always"]
+    held = early.copy()
+    held[:, 0] = 0.2  # grasped at 10, then held back: judged after the grasp again
+    d = gr.replay(trace, held, states, monitor, args)
+    assert d["before_grasp"] is None and d["before_grasp_or_obstructed@0.1"] == d["always"] is not None
     rows = [b | {"success": True, "onset": None}, c | {"success": False, "onset": 20}]
     s = gr.summarise(rows, [0.1, 0.3])
     assert s["always"]["successes_cut"] == 1 and s["before_grasp"]["successes_cut"] == 0
