@@ -35,7 +35,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_bgr.calibration import first_trigger
 from lerobot_bgr.progress import upper_bound_unchecked
 from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
 
@@ -84,9 +83,9 @@ def replay(trace, actions, states, monitor: dict, args) -> dict:
     """The first trigger under each judge rule (``before_grasp_or_obstructed@L`` for each ``--obstruction-lag``),
     and at the paper's first trigger whether the attempt had grasped and its largest lag."""
     g = grasp_step(actions, args.gripper_dim, args.grasp_threshold)
-    t_always = first_trigger(trace, monitor)
     lag = lags(actions, states, args.position_dims)
     short = shortfalls(trace, monitor)
+    t_always = first_allowed(short, np.ones(len(trace), bool))  # a monitor's first trigger: no restart before it
     before = np.arange(len(trace)) <= (len(trace) if g is None else g)
     rules = {"always": t_always, "before_grasp": first_allowed(short, before)}
     for x in args.obstruction_lag:
