@@ -225,7 +225,7 @@ def test_a_read_only_root_is_refused_before_the_first_episode(tmp_path, monkeypa
     started = []
     import lerobot_bgr_envs.collect as collect
 
-    monkeypatch.setattr(collect, "ProcessPoolExecutor", lambda *a, **k: started.append(1))
+    monkeypatch.setattr(collect, "spawn_pool", lambda *a, **k: started.append(1))
     for root in (readonly, readonly / "new" / "demos"):
         with pytest.raises(SystemExit, match=f"{readonly} is not writable"):
             cli.main(["collect", "--env", "bgr_point", "--episodes", "2", "--root", str(root), "--repo-id", "local/p"])

@@ -13,17 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import shutil
 import signal
 import tempfile
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
+from lerobot_bgr.workers import spawn_pool
 from lerobot_bgr_envs.entry_points import load_object
 from lerobot_bgr_envs.tasks import TASKS
 
@@ -283,7 +283,8 @@ def collect(req: CollectRequest) -> dict:
         shards=str(shards),
     )
     # not multiprocessing.Pool: its daemonic workers may not start the processes LeRobot encodes videos with
-    pool = ProcessPoolExecutor(req.workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
+    # spawned (LeRobot's encoders and robosuite's GL do not survive fork) and gone with this process if it is killed
+    pool = spawn_pool(req.workers, initializer=_ignore_sigint)
     futures = []
     log_file = open(log_path, "a")  # closed below, also on Ctrl-C
 

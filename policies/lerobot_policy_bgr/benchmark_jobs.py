@@ -76,12 +76,23 @@ class EvalJob:
         return outcomes, trace
 
 
-def _job_in_worker(job: EvalJob, queue) -> tuple[list, list[dict] | None]:
-    return job(progress=queue.put)
+_progress_queue = None  # set in each worker by the pool's initializer
+
+
+def _set_progress_queue(queue) -> None:
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _job_in_worker(job: EvalJob) -> tuple[list, list[dict] | None]:
+    return job(progress=_progress_queue.put)
 
 
 def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
-    """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes."""
+    """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes.
+
+    The workers are spawned (robosuite's GL contexts and torch do not survive fork) and exit with this process,
+    also when it is killed (:func:`lerobot_bgr.workers.spawn_pool`)."""
     from tqdm import tqdm
 
     total = sum(len(j.eval_seeds) for j in jobs)
@@ -91,15 +102,15 @@ def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int
             return {j.key: j(progress=bar.update) for j in jobs}
     import multiprocessing as mp
     import queue as queue_mod
-    from concurrent.futures import ProcessPoolExecutor
 
-    ctx = mp.get_context("spawn")  # robosuite's GL contexts and torch do not survive fork
+    from lerobot_bgr.workers import spawn_pool
+
     # longest first (BGR samples N chunks and recovers), so the workers finish together
     order = sorted(jobs, key=lambda j: METHODS.index(j.method), reverse=True)
     results = {}
-    with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        q = manager.Queue()
-        futures = {pool.submit(_job_in_worker, j, q): j for j in order}
+    q = mp.get_context("spawn").Queue()  # episodes done, from every worker (handed over when each starts)
+    with spawn_pool(workers, _set_progress_queue, (q,)) as pool:
+        futures = {pool.submit(_job_in_worker, j): j for j in order}
         with tqdm(total=total, desc=label) as bar:
             pending = set(futures)
             while pending:
