@@ -36,15 +36,7 @@ import numpy as np
 import torch
 
 from lerobot_bgr.progress import upper_bound_unchecked
-from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
-
-
-def episode_arrays(dataset) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per episode (in order): its actions ``[T, A]`` and states ``[T, S]``."""
-    acts = np.asarray(dataset.hf_dataset["action"], np.float64)
-    states = np.asarray(dataset.hf_dataset["observation.state"], np.float64)
-    ep = np.asarray(dataset.hf_dataset["episode_index"])
-    return [(acts[ep == i], states[ep == i]) for i in sorted(set(ep.tolist()))]
+from lerobot_policy_bgr.rollouts import episode_arrays, load_rollouts, rollout_traces
 
 
 def grasp_step(actions: np.ndarray, gripper: int, threshold: float) -> int | None:

@@ -26,11 +26,15 @@ from lerobot_bgr.monitor import ProgressMonitor
 from lerobot_bgr.progress import upper_bound_unchecked, validate_distribution
 
 
-def min_progress_ratio(probs: Tensor, k: int, n_std: float, expected_progress_per_step: float) -> float:
+def min_progress_ratio(
+    probs: Tensor, k: int, n_std: float, expected_progress_per_step: float, judged: Tensor | None = None
+) -> float:
     """Smallest ``upper_bound(p_t, p_{t-k}) / (k * rate)`` over one rollout's value distributions ``[T, B]``.
 
     A :class:`~lerobot_bgr.monitor.ProgressMonitor` with ``progress_ratio`` ``r`` triggers on this rollout
     (before its last step) iff ``r`` exceeds this number. ``inf`` when the rollout is shorter than ``k + 1``.
+    ``judged`` (bool ``[T]``, default all) names the steps the monitor may trigger at (``--policy.judge``,
+    :func:`lerobot_bgr.step_loop.judge_mask`): only they count, as the monitor still reads every value.
     """
     if not isinstance(probs, Tensor) or probs.ndim != 2:
         raise ValueError(f"probs must be a [T, num_bins] tensor, got {getattr(probs, 'shape', type(probs))}")
@@ -39,10 +43,25 @@ def min_progress_ratio(probs: Tensor, k: int, n_std: float, expected_progress_pe
     if not 0 < expected_progress_per_step <= 1:
         raise ValueError(f"expected_progress_per_step must lie in (0, 1], got {expected_progress_per_step}")
     validate_distribution(probs, "probs")
+    if judged is not None:
+        judged = torch.as_tensor(judged, dtype=torch.bool)
+        if judged.shape != probs.shape[:1]:
+            raise ValueError(f"judged must hold one flag per step ({probs.shape[0]}), got {tuple(judged.shape)}")
     if probs.shape[0] <= k:
         return math.inf
     ub = upper_bound_unchecked(probs[k:].double(), probs[:-k].double(), n_std)
+    if judged is not None:
+        ub = ub[judged[k:]]
+        if ub.numel() == 0:
+            return math.inf
     return float(ub.min()) / (k * expected_progress_per_step)
+
+
+def _scores(traces, judged, k, n_std, rate) -> list[float]:
+    if judged is not None and len(judged) != len(traces):
+        raise ValueError(f"judged holds {len(judged)} masks for {len(traces)} rollouts")
+    masks = judged if judged is not None else [None] * len(traces)
+    return [min_progress_ratio(p, k, n_std, rate, m) for p, m in zip(traces, masks, strict=True)]
 
 
 def first_trigger(probs: Tensor, monitor: dict, *, stride: int = 1, start: int = 0, phase: int = 0) -> int | None:
@@ -93,12 +112,15 @@ def calibrate_progress_ratio(
     expected_progress_per_step: float,
     quantile: float = 0.0,
     margin: float = 0.9,
+    judged: Sequence[Tensor] | None = None,
 ) -> Calibration:
     """``progress_ratio`` that spares the successful rollouts: ``min(1, margin * q-quantile of their minima)``.
 
     ``successful_traces`` are value distributions ``[T, B]`` of base-policy rollouts that succeeded, each cut
     at its success. With ``quantile = 0`` none of the rollouts that never lost progress would have triggered
     (the slowest one sets the ratio). Rollouts that did lose progress are kept in the record, not used.
+    ``judged``, one mask per rollout, restricts each to the steps the monitor may trigger at
+    (:func:`min_progress_ratio`).
     """
     if not successful_traces:
         raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
@@ -106,7 +128,7 @@ def calibrate_progress_ratio(
         raise ValueError(f"quantile must lie in [0, 1), got {quantile}")
     if not 0 < margin <= 1:
         raise ValueError(f"margin must lie in (0, 1], got {margin}")
-    minima = [min_progress_ratio(p, k, n_std, expected_progress_per_step) for p in successful_traces]
+    minima = _scores(successful_traces, judged, k, n_std, expected_progress_per_step)
     # a rollout that lost progress with confidence (minimum <= 0) triggers at any ratio: it made a mistake it
     # recovered from by itself, and says nothing about how slow a working attempt may be
     usable = torch.tensor([m for m in minima if 0 < m < math.inf], dtype=torch.float64)
@@ -130,6 +152,7 @@ def conformal_progress_ratio(
     expected_progress_per_step: float,
     target_false_trigger_rate: float,
     margin: float = 1.0,
+    judged: Sequence[Tensor] | None = None,
 ) -> Calibration:
     """``progress_ratio`` with a stated bound on cutting a successful attempt (split-conformal, beyond the paper).
 
@@ -143,7 +166,9 @@ def conformal_progress_ratio(
     attempt judged from its start (a retry after a recovery starts elsewhere and is not covered), and it says
     nothing about how fast failures are caught. Rollouts that lost progress with confidence (score <= 0) count:
     the monitor would cut them at any ratio, and leaving them out would break the bound. Needs
-    ``n >= 1 / alpha - 1`` scores; fewer cannot bound the rate.
+    ``n >= 1 / alpha - 1`` scores; fewer cannot bound the rate. With ``judged`` (one mask per rollout, the
+    steps the monitor may trigger at under a ``judge`` rule) the scores, and so the bound, are those of that
+    rule; the masks come from the same rollouts, so exchangeability is unchanged.
     """
     if not 0 < target_false_trigger_rate < 1:
         raise ValueError(f"target_false_trigger_rate must lie in (0, 1), got {target_false_trigger_rate}")
@@ -151,7 +176,7 @@ def conformal_progress_ratio(
         raise ValueError(f"margin must lie in (0, 1], got {margin}")
     if not successful_traces:
         raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
-    minima = [min_progress_ratio(p, k, n_std, expected_progress_per_step) for p in successful_traces]
+    minima = _scores(successful_traces, judged, k, n_std, expected_progress_per_step)
     n = len(minima)
     j = math.floor(target_false_trigger_rate * (n + 1))
     if j < 1:

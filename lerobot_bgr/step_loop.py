@@ -49,6 +49,53 @@ class StepOutput:
     records: list[StepRecord]
 
 
+def judge_mask(rule: str, grasped: Tensor, lag: Tensor, obstruction_lag: float | None) -> Tensor | None:
+    """Where the progress test may trigger under ``judge=rule`` (``grasped``, ``lag``: the attempt's signals,
+    as :class:`StepRecord` keeps them); None for the paper's ``always`` (everywhere)."""
+    if rule not in JUDGE_RULES:
+        raise ValueError(f"unknown judge rule {rule!r}; expected one of {JUDGE_RULES}")
+    if rule == "before_grasp":
+        return ~grasped
+    if rule == "before_grasp_or_obstructed":
+        return ~grasped | (lag > obstruction_lag)
+    return None
+
+
+def remember_mask(rule: str, grasped: Tensor, lag: Tensor, obstruction_lag: float | None) -> Tensor | None:
+    """Which triggers enter the avoidance set under ``skew.avoid=rule``; None for the paper's ``all``."""
+    if rule not in AVOID_RULES:
+        raise ValueError(f"unknown avoid rule {rule!r}; expected one of {AVOID_RULES}")
+    if rule == "before_grasp":
+        return ~grasped
+    if rule == "obstructed":
+        return lag > obstruction_lag
+    return None
+
+
+def attempt_signals(space: ActionSpace, actions: Tensor, states: Tensor) -> tuple[Tensor, Tensor]:
+    """The loop's per-step attempt signals for one recorded single-attempt rollout (the base alone, no
+    recovery): ``actions`` ``[T, A]`` raw, ``states`` ``[T, S]`` observed before each action.
+
+    Returns ``grasped`` ``[T]`` (an action before step ``t`` commanded a grasp; all False without a gripper)
+    and ``lag`` ``[T]`` (the largest gap up to ``t`` between a step's commanded position and the position
+    observed one step later), exactly what :meth:`BGRStepLoop.step` judges step ``t`` with, so a calibration
+    from recorded rollouts sees the masks a live rollout would."""
+    actions, states = torch.as_tensor(actions).float(), torch.as_tensor(states).float()
+    if actions.ndim != 2 or states.ndim != 2 or len(actions) != len(states):
+        raise ValueError(f"need actions [T, A] and states [T, S] of one rollout, got {actions.shape}, {states.shape}")
+    n = len(actions)
+    grasped = torch.zeros(n, dtype=torch.bool)
+    grasping = space.gripper_grasping(actions)
+    if grasping is not None and n > 1:
+        grasped[1:] = torch.cummax(grasping[:-1].int(), 0).values.bool()
+    lag = torch.zeros(n)
+    if n > 1:
+        observed = space.observed_position(states)
+        target = space.chunk_points(actions[:-1, None], observed[:-1])[:, 0]
+        lag[1:] = torch.cummax((target - observed[1:]).norm(dim=-1), 0).values
+    return grasped, lag
+
+
 class BGRStepLoop:
     """Queues, cursors and the recovery hand-over around a :class:`BGRController` (see the module docstring)."""
 
@@ -169,9 +216,8 @@ class BGRStepLoop:
 
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
         grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
-        obstructed = lag > (self.obstruction_lag or 0.0)
-        remember = {"before_grasp": ~grasped, "obstructed": obstructed}.get(self.avoid)
-        judge = {"before_grasp": ~grasped, "before_grasp_or_obstructed": ~grasped | obstructed}.get(self.judge)
+        remember = remember_mask(self.avoid, grasped, lag, self.obstruction_lag)
+        judge = judge_mask(self.judge, grasped, lag, self.obstruction_lag)
         triggered = ctrl.observe(
             value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember, judge=judge
         )

@@ -261,3 +261,47 @@ def test_judge_before_grasp_or_obstructed_judges_a_grasp_only_while_the_robot_is
     assert fired == fires
     with pytest.raises(ValueError, match="judge='before_grasp_or_obstructed' needs an obstruction_lag > 0"):
         _loop(ee(), judge="before_grasp_or_obstructed")
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.sampled_from(["absolute_ee", "delta_ee"]), st.integers(1, 14), st.integers(0, 10**6))
+def test_attempt_signals_of_a_recorded_rollout_are_what_the_loop_judged_it_with(kind, steps, seed):
+    """Calibrating from recorded rollouts needs the grasp and lag signals the live loop had at each step:
+    replay a random base rollout through the loop (value calm, no trigger) and compare step by step."""
+    from lerobot_bgr.step_loop import attempt_signals
+
+    gen = torch.Generator().manual_seed(seed)
+    space = ee(kind, delta_scale=0.05)
+    actions = torch.randn(steps, 4, generator=gen)
+    actions[:, 3] = torch.where(torch.rand(steps, generator=gen) < 0.2, 0.9, -0.97)
+    states = torch.randn(steps, 5, generator=gen) * 0.1
+    loop = _loop(space, num_samples=1)
+    calm = torch.zeros(1, 50)
+    calm[0, 25] = 1.0
+    length = -(-steps // 3) * 3  # the loop asks for a 3-step chunk every 3 steps
+    padded = torch.cat([actions, actions[-1:].repeat(length - steps, 1)])
+    chunks = iter(padded.reshape(-1, 1, 3, 4))
+    records, executed = [], []
+    for t in range(steps):
+        out = loop.step(states[t : t + 1], calm, lambda i, c: next(chunks))
+        records += out.records
+        executed.append(out.actions[0])
+    torch.testing.assert_close(torch.stack(executed), actions)  # the loop ran the recorded rollout
+    grasped, lag = attempt_signals(space, actions, states)
+    assert [r.grasped for r in records] == grasped.tolist()
+    torch.testing.assert_close(torch.tensor([r.attempt_lag for r in records]), lag, atol=1e-5, rtol=1e-5)
+
+
+def test_judge_and_remember_masks_follow_their_rules():
+    from lerobot_bgr.step_loop import judge_mask, remember_mask
+
+    grasped, lag = torch.tensor([False, True, True, False]), torch.tensor([0.0, 0.0, 0.2, 0.2])
+    assert judge_mask("always", grasped, lag, None) is None and remember_mask("all", grasped, lag, None) is None
+    assert judge_mask("before_grasp", grasped, lag, None).tolist() == [True, False, False, True]
+    assert judge_mask("before_grasp_or_obstructed", grasped, lag, 0.1).tolist() == [True, False, True, True]
+    assert remember_mask("before_grasp", grasped, lag, None).tolist() == [True, False, False, True]
+    assert remember_mask("obstructed", grasped, lag, 0.1).tolist() == [False, False, True, True]
+    with pytest.raises(ValueError, match="unknown judge rule"):
+        judge_mask("sometimes", grasped, lag, None)
+    with pytest.raises(ValueError, match="unknown avoid rule"):
+        remember_mask("never", grasped, lag, None)

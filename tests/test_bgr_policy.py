@@ -182,6 +182,7 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
     """``calibrate --rollouts``: the value head read over recorded frames gives the traces the live calibration
     records on the same start states, and the record's scores are those traces' (successes from outcomes.json)."""
     from lerobot_bgr.calibration import min_progress_ratio
+    from lerobot_bgr.step_loop import attempt_signals
     from lerobot_policy_bgr import calibrate, rollouts
     from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
 
@@ -190,13 +191,19 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
     rollouts.record_rollouts(base, value, "bgr_point", folder, episodes=3, seed=5, horizon=10, batch_size=2)
     recorded, _ = rollouts.rollout_traces(value, rollouts.load_rollouts(folder)[0])
     policy, pre, post = make_bgr_policy("bgr_point", "train", base, value, "base", {"record_values": True})
-    live: list = []
+    live, signals = [], []
     torch.manual_seed(0)  # as record_rollouts
     evaluate(policy, pre, post, make_env_fn("bgr_point", "train"), [5, 6, 7], horizon=10, batch_size=2,
-             value_traces=live)  # fmt: skip
+             value_traces=live, attempt_traces=signals)  # fmt: skip
     assert [t.shape[0] for t in recorded] == [t.shape[0] for t in live] == [10, 10, 10]
     for a, b in zip(recorded, live, strict=True):
         torch.testing.assert_close(a, b.double(), atol=1e-5, rtol=1e-4)
+    # the grasp and lag signals a judge rule reads: recomputed from the recorded frames as the loop had them live
+    arrays = rollouts.episode_arrays(rollouts.load_rollouts(folder)[0])
+    for (g, lag), (acts, states) in zip(signals, arrays, strict=True):
+        g2, lag2 = attempt_signals(policy.action_space, acts, states)
+        assert g.tolist() == g2.tolist() and len(lag) == 10 and float(lag.max()) > 0
+        torch.testing.assert_close(lag, lag2, atol=1e-5, rtol=1e-4)
     # random weights never succeed: say they all did, so every trace sets the ratio
     outcomes = json.loads((folder / "outcomes.json").read_text())
     (folder / "outcomes.json").write_text(json.dumps(outcomes | {"success": [True] * 3}))
@@ -210,6 +217,25 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
     (folder / "outcomes.json").write_text(json.dumps(outcomes | {"variant": "test"}))
     with pytest.raises(ValueError, match="bgr_point/test: calibrate on bgr_point/train"):
         calibrate.calibrate_from_rollouts(base, value, "bgr_point", folder, tmp_path / "cal2.json")
+
+
+@pytest.mark.parametrize(
+    "flags,match",
+    [
+        (["--judge", "before_grasp"], "judge='before_grasp' needs a gripper dim"),
+        (["--judge", "before_grasp_or_obstructed"], "needs --policy.action_space.obstruction_lag"),
+    ],
+)
+def test_calibrating_for_a_judge_rule_the_robot_cannot_run_is_refused_before_any_rollout(ckpts, tmp_path, flags,
+                                                                                        match):  # fmt: skip
+    """``calibrate --judge``: the rule is checked as lerobot-eval checks it (the point task has no gripper)."""
+    from lerobot_bgr.cli import main
+
+    argv = ["calibrate", "--base", str(ckpts[0]), "--value", str(ckpts[1]), "--env", "bgr_point",
+            "--out", str(tmp_path / "c.json"), "--episodes", "2", *flags]  # fmt: skip
+    with pytest.raises((ValueError, SystemExit), match=match):
+        main(argv)
+    assert not (tmp_path / "c.json").exists()
 
 
 def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):

@@ -15,11 +15,13 @@ T = 100
 RATE = 1 / T
 
 
-def first_trigger(probs, ratio, k=20, n_std=2.0):
-    """Brute force: feed the rollout to a monitor, step by step; index of the first trigger or None."""
+def first_trigger(probs, ratio, k=20, n_std=2.0, judged=None):
+    """Brute force: feed the rollout to a monitor, step by step (judging only the ``judged`` steps, as the
+    policy's ``judge`` rules do); index of the first trigger or None."""
     m = ProgressMonitor(k=k, n_std=n_std, expected_progress_per_step=RATE, progress_ratio=ratio)
     for t, p in enumerate(probs):
-        if m.update(p.unsqueeze(0))[0]:
+        judge = None if judged is None else judged[t : t + 1]
+        if m.update(p.unsqueeze(0), judge=judge)[0]:
             return t
     return None
 
@@ -50,6 +52,39 @@ def test_min_ratio_is_the_monitors_tipping_point(speeds, stall, k):
     if r - slack > 0:
         assert first_trigger(probs, r - slack, k) is None  # just below: the rollout finishes untouched
     assert first_trigger(probs, max(r, 0) + slack, k) is not None  # just above: it is cut
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    speeds=st.lists(st.floats(0.3, 1.6), min_size=25, max_size=90),
+    stall=st.integers(0, 15),
+    k=st.integers(2, 20),
+    data=st.data(),
+)
+def test_min_ratio_under_a_judge_mask_is_that_monitors_tipping_point(speeds, stall, k, data):
+    """With ``judge``, the monitor reads every value but triggers only at judged steps: the score is the
+    minimum over those, and a stall at unjudged steps (a re-grasp after the grasp) no longer sets it."""
+    probs = rollout(speeds, stall)
+    judged = torch.tensor(data.draw(st.lists(st.booleans(), min_size=len(probs), max_size=len(probs))))
+    r = min_progress_ratio(probs, k, 2.0, RATE, judged)
+    assert r >= min_progress_ratio(probs, k, 2.0, RATE)  # fewer steps judged: never a stricter score
+    if math.isinf(r):
+        assert len(probs) <= k or not judged[k:].any()
+        assert first_trigger(probs, 1.0, k, judged=judged) is None
+        return
+    slack = 1e-3 * abs(r) + 1e-5
+    if r - slack > 0:
+        assert first_trigger(probs, r - slack, k, judged=judged) is None
+    t = first_trigger(probs, max(r, 0) + slack, k, judged=judged)
+    assert t is not None and judged[t]
+
+
+def test_judge_masks_must_match_the_rollouts():
+    probs = rollout([1.0] * 40)
+    with pytest.raises(ValueError, match="one flag per step"):
+        min_progress_ratio(probs, 5, 2.0, RATE, torch.ones(39, dtype=torch.bool))
+    with pytest.raises(ValueError, match="2 masks for 1 rollouts"):
+        calibrate_progress_ratio([probs], k=5, n_std=2.0, expected_progress_per_step=RATE, judged=[None, None])
 
 
 @settings(max_examples=30, deadline=None)
@@ -263,3 +298,23 @@ def test_calibrate_with_rollouts_refuses_the_flags_the_recording_fixed(flag, tmp
     argv = ["calibrate", "--base", "b", "--value", "v", "--env", "bgr_point", "--out", str(tmp_path / "c.json")]
     with pytest.raises(SystemExit, match=f"--rollouts uses the recording's own episodes: drop {flag[0]}"):
         main([*argv, "--rollouts", str(tmp_path), *flag])
+
+
+def test_calibration_record_under_a_judge_rule_scores_only_the_judged_steps():
+    """A success that stalls after its grasp (a re-grasp) is scored low under the paper's rule; under a judge
+    rule that leaves post-grasp steps alone its score comes from the approach, and the ratio rises."""
+    from types import SimpleNamespace
+
+    from lerobot_policy_bgr.calibrate import calibration_record
+
+    regrasp = rollout([1.0] * 40 + [0.05] * 20 + [1.0] * 30)  # pauses from step 40
+    steady = rollout([0.9] * 90)
+    outcomes = [SimpleNamespace(seed=s, success=True) for s in (0, 1)]
+    monitor = {"k": 20, "n_std": 2.0, "expected_progress_per_step": RATE}
+    before_grasp = [torch.arange(len(t)) < 35 for t in (regrasp, steady)]  # both grasp at step 35
+    paper = calibration_record(outcomes, [regrasp, steady], monitor)
+    judged = calibration_record(outcomes, [regrasp, steady], monitor, judged=before_grasp, judge="before_grasp")
+    assert paper["judge"] == "always" and judged["judge"] == "before_grasp"
+    assert judged["progress_ratio"] > paper["progress_ratio"]
+    pairs = zip([regrasp, steady], before_grasp, strict=True)
+    assert judged["per_rollout_min_ratio"] == [pytest.approx(min_progress_ratio(t, 20, 2.0, RATE, m)) for t, m in pairs]

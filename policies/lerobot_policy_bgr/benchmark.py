@@ -61,14 +61,16 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
         for i, part in enumerate(parts)
     ]
     done = run_jobs(jobs, workers)
+    judge = preset.bgr_args.get("judge", "always")
     out = {}
     for seed in models:
-        outcomes, traces = [], []
+        outcomes, traces, judged = [], [], []
         for i in range(len(parts)):
-            o, (t, monitor) = done[("train", "base", seed, i)]  # monitor: as bgr will run it on this model
+            o, (t, monitor, m) = done[("train", "base", seed, i)]  # monitor: as bgr will run it on this model
             outcomes += o
             traces += t
-        record = benchmark_calibration(outcomes, traces, monitor, preset.calibration_target_rate)
+            judged += m if m is not None else [None] * len(o)
+        record = benchmark_calibration(outcomes, traces, monitor, preset.calibration_target_rate, judged, judge)
         if "reason" in record:  # neither rule could set a ratio
             rule = f"the paper's: {record['reason']}"
         elif record.get("target_false_trigger_rate") is not None:
@@ -83,7 +85,9 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
     return out
 
 
-def benchmark_calibration(outcomes, traces, monitor: dict, target_rate: float | None) -> dict:
+def benchmark_calibration(
+    outcomes, traces, monitor: dict, target_rate: float | None, judged=None, judge: str = "always"
+) -> dict:
     """The benchmark's calibration record: the split-conformal ratio at ``target_rate`` where it can be
     certified, else the quantile-0 rule, with the conformal rule's reason kept under ``conformal_refused``.
 
@@ -92,12 +96,13 @@ def benchmark_calibration(outcomes, traces, monitor: dict, target_rate: float | 
     """
     from lerobot_policy_bgr.calibrate import calibration_record
 
+    rule = {"judged": judged, "judge": judge}  # the steps the preset's --policy.judge rule lets the monitor judge
     if target_rate is None:
-        return calibration_record(outcomes, traces, monitor)
-    record = calibration_record(outcomes, traces, monitor, target_rate=target_rate)
+        return calibration_record(outcomes, traces, monitor, **rule)
+    record = calibration_record(outcomes, traces, monitor, target_rate=target_rate, **rule)
     if "reason" not in record:
         return record
-    return calibration_record(outcomes, traces, monitor) | {"conformal_refused": record["reason"]}
+    return calibration_record(outcomes, traces, monitor, **rule) | {"conformal_refused": record["reason"]}
 
 
 def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:

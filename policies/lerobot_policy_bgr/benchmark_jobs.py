@@ -39,8 +39,8 @@ class EvalJob:
 
     def __call__(self, progress=None) -> tuple[list, list | None]:
         """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure); with
-        ``record_values`` in ``overrides``, every episode's value distributions and the monitor's settings
-        instead (calibration)."""
+        ``record_values`` in ``overrides``, every episode's value distributions, the monitor's settings and,
+        under a ``judge`` rule other than the paper's, each episode's judged steps instead (calibration)."""
         import torch
 
         from lerobot_policy_bgr.evaluate import evaluate
@@ -53,6 +53,7 @@ class EvalJob:
                 self.overrides, **preset_obs(self.preset),
             )  # fmt: skip
         values = [] if self.overrides.get("record_values") else None
+        signals = [] if values is not None and policy.config.judge != "always" else None
         outcomes = evaluate(
             policy,
             pre,
@@ -64,9 +65,11 @@ class EvalJob:
             desc=f"{self.env_type}/{self.variant} {self.method} model {self.seed}",
             progress=progress,
             value_traces=values,
+            attempt_traces=signals,
         )
         if values is not None:
-            return outcomes, (values, policy.monitor_kwargs())
+            judged = None if signals is None else [policy.judged_steps(g, lag) for g, lag in signals]
+            return outcomes, (values, policy.monitor_kwargs(), judged)
         trace = None
         if self.method == "bgr":
             # the last batch's records, cut where each episode ended (finished envs keep stepping)

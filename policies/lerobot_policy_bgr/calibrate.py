@@ -20,6 +20,7 @@ from types import SimpleNamespace
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from lerobot_bgr.algorithm import JUDGE_RULES
     from lerobot_bgr_envs.tasks import TASKS
 
     parser.add_argument("--base", required=True, help="trained diffusion checkpoint (pretrained_model dir)")
@@ -50,6 +51,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="calibrate from a record-rollouts output of this --base on --env's train variant instead of new "
         "rollouts (the recording fixes --episodes, --seed and --horizon: giving them is refused)",
     )
+    parser.add_argument(
+        "--judge",
+        default="always",
+        choices=JUDGE_RULES,
+        help="the --policy.judge rule the ratio is for: each successful rollout is scored only at the steps that "
+        "rule lets the monitor trigger at (default: always, the paper's)",
+    )
+    parser.add_argument(
+        "--obstruction-lag",
+        type=float,
+        default=None,
+        help="--policy.action_space.obstruction_lag (state units), for --judge=before_grasp_or_obstructed",
+    )
+    parser.add_argument(
+        "--grasp-threshold",
+        type=float,
+        default=None,
+        help="--policy.action_space.grasp_threshold, for the before_grasp rules (default: the policy's, 1.0)",
+    )
     parser.add_argument("--batch-size", type=int, default=8)
 
 
@@ -62,10 +82,13 @@ def _rate(monitor: dict) -> float:
     return monitor["expected_progress_per_step"]
 
 
-def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9, target_rate=None) -> dict:
+def calibration_record(
+    outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9, target_rate=None, judged=None, judge="always"
+) -> dict:
     """What the results keep: the ratio, what it came from, or why the paper's 1 stays.
 
-    ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`.
+    ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`;
+    ``judged``, one mask per episode (or None for every step), the steps the ``judge`` rule lets it trigger at.
     """
     from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio
 
@@ -76,18 +99,24 @@ def calibration_record(outcomes, traces, monitor: dict, *, quantile=0.0, margin=
         "k": k,
         "n_std": n_std,
         "expected_progress_per_step": rate,
+        "judge": judge,
     }
-    successes = [t for o, t in zip(outcomes, traces, strict=True) if o.success]
+    won = [o.success for o in outcomes]
+    successes = [t for t, ok in zip(traces, won, strict=True) if ok]
+    masks = None if judged is None else [m for m, ok in zip(judged, won, strict=True) if ok]
+    if masks is not None and all(m is None for m in masks):
+        masks = None
     try:
         if target_rate is not None:
             cal = conformal_progress_ratio(
                 successes, k=k, n_std=n_std, expected_progress_per_step=rate, target_false_trigger_rate=target_rate,
-                margin=margin,
+                margin=margin, judged=masks,
             )  # fmt: skip
         else:
             cal = calibrate_progress_ratio(
-                successes, k=k, n_std=n_std, expected_progress_per_step=rate, quantile=quantile, margin=margin
-            )
+                successes, k=k, n_std=n_std, expected_progress_per_step=rate, quantile=quantile, margin=margin,
+                judged=masks,
+            )  # fmt: skip
         return record | cal.to_dict()
     except ValueError as err:
         return record | {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
@@ -104,6 +133,7 @@ def run(args: argparse.Namespace) -> dict:
         return calibrate_from_rollouts(
             args.base, args.value, args.env, args.rollouts, args.out, k=args.k, n_std=args.n_std,
             quantile=args.quantile, margin=args.margin, target_false_trigger_rate=args.target_false_trigger_rate,
+            **judge_args(args),
         )  # fmt: skip
     return calibrate(
         args.base,
@@ -114,7 +144,20 @@ def run(args: argparse.Namespace) -> dict:
         **{k: getattr(args, k) for k in ("horizon", "k", "n_std", "quantile", "margin")},
         batch_size=args.batch_size,
         target_false_trigger_rate=args.target_false_trigger_rate,
+        **judge_args(args),
     )
+
+
+def judge_args(args: argparse.Namespace) -> dict:
+    return {"judge": args.judge, "obstruction_lag": args.obstruction_lag, "grasp_threshold": args.grasp_threshold}
+
+
+def judge_overrides(judge: str, obstruction_lag: float | None, grasp_threshold: float | None) -> dict:
+    """BGRConfig overrides for a ``judge`` rule, so the policy built for calibration checks them as
+    ``lerobot-eval`` would (an unknown rule, a rule that needs a gripper or an ``obstruction_lag``)."""
+    given = (("obstruction_lag", obstruction_lag), ("grasp_threshold", grasp_threshold))
+    space = {k: v for k, v in given if v is not None}
+    return {"judge": judge} | ({"action_space": space} if space else {})
 
 
 def calibrate(
@@ -132,9 +175,14 @@ def calibrate(
     margin: float = 0.9,
     batch_size: int = 8,
     target_false_trigger_rate: float | None = None,
+    judge: str = "always",
+    obstruction_lag: float | None = None,
+    grasp_threshold: float | None = None,
 ) -> dict:
     """Roll the bare ``base`` out ``episodes`` times on ``env``'s train variant with the ``value`` head read
-    every step, pick ``progress_ratio`` from the successful rollouts, and write the record to ``out`` (JSON)."""
+    every step, pick ``progress_ratio`` from the successful rollouts, and write the record to ``out`` (JSON).
+    With a ``judge`` rule (beyond the paper) each rollout is scored only where that rule lets the monitor
+    trigger, from the grasp and lag signals the step loop recorded at each step."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig
 
@@ -149,10 +197,14 @@ def calibrate(
     obs = trained_obs(base_cfg)  # the observation the base was trained on
     monitor = {name: v for name, v in (("k", k), ("n_std", n_std)) if v is not None}
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
-        policy, pre, post = make_bgr_policy(env, "train", base, value, "base", {"record_values": True} | monitor, **obs)
+        policy, pre, post = make_bgr_policy(
+            env, "train", base, value, "base",
+            {"record_values": True} | monitor | judge_overrides(judge, obstruction_lag, grasp_threshold), **obs,
+        )  # fmt: skip
     _rate(policy.monitor_kwargs())  # before the rollouts, not after
     seeds = list(range(seed, seed + episodes))
     traces: list = []
+    signals: list = []
     torch.manual_seed(0)
     outcomes = evaluate(
         policy,
@@ -164,13 +216,21 @@ def calibrate(
         batch_size=batch_size,
         desc=f"{env}/train base rollouts",
         value_traces=traces,
+        attempt_traces=signals,
     )
     record = calibration_record(
         outcomes, traces, policy.monitor_kwargs(), quantile=quantile, margin=margin,
-        target_rate=target_false_trigger_rate,
+        target_rate=target_false_trigger_rate, judged=[policy.judged_steps(g, lag) for g, lag in signals],
+        judge=judge,
     )  # fmt: skip
-    record |= {"base": base, "value": value, "env": env}
+    record |= {"base": base, "value": value, "env": env} | judge_record(policy)
     return write_record(record, out)
+
+
+def judge_record(policy) -> dict:
+    """The judge rule's settings a calibration was made for (the record says what the ratio is valid with)."""
+    space = policy.config.action_space
+    return {"obstruction_lag": space.obstruction_lag, "grasp_threshold": space.grasp_threshold}
 
 
 def write_record(record: dict, out: Path) -> dict:
@@ -201,6 +261,9 @@ def calibrate_from_rollouts(
     quantile: float = 0.0,
     margin: float = 0.9,
     target_false_trigger_rate: float | None = None,
+    judge: str = "always",
+    obstruction_lag: float | None = None,
+    grasp_threshold: float | None = None,
 ) -> dict:
     """As :func:`calibrate`, from base rollouts recorded before (a :func:`~lerobot_policy_bgr.rollouts.record_rollouts`
     output of ``base`` on ``env``'s ``train`` variant): the ``value`` head is read over their frames, which are
@@ -209,8 +272,9 @@ def calibrate_from_rollouts(
     on)."""
     from lerobot.configs.policies import PreTrainedConfig
 
+    from lerobot_bgr.step_loop import attempt_signals
     from lerobot_policy_bgr.factory import make_bgr_policy, trained_obs
-    from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
+    from lerobot_policy_bgr.rollouts import episode_arrays, load_rollouts, rollout_traces
 
     dataset, outcomes = load_rollouts(Path(rollouts))
     if outcomes.get("env") != env or outcomes.get("variant") != "train":
@@ -220,15 +284,22 @@ def calibrate_from_rollouts(
     obs = trained_obs(PreTrainedConfig.from_pretrained(base))
     monitor = {name: v for name, v in (("k", k), ("n_std", n_std)) if v is not None}
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
-        policy, _, _ = make_bgr_policy(env, "train", base, value, "base", monitor, **obs)
+        policy, _, _ = make_bgr_policy(
+            env, "train", base, value, "base", monitor | judge_overrides(judge, obstruction_lag, grasp_threshold), **obs
+        )
     kwargs = policy.monitor_kwargs()
     _rate(kwargs)
     traces, _ = rollout_traces(Path(value), dataset)
+    judged = None
+    if judge != "always":  # the step loop's signals, recomputed from the recorded actions and states
+        space = policy.action_space
+        judged = [policy.judged_steps(*attempt_signals(space, a, s)) for a, s in episode_arrays(dataset)]
     episodes = [
         SimpleNamespace(seed=s, success=ok) for s, ok in zip(outcomes["seeds"], outcomes["success"], strict=True)
     ]
     record = calibration_record(
-        episodes, traces, kwargs, quantile=quantile, margin=margin, target_rate=target_false_trigger_rate
-    )
-    record |= {"base": base, "value": value, "env": env, "rollouts": str(rollouts)}
+        episodes, traces, kwargs, quantile=quantile, margin=margin, target_rate=target_false_trigger_rate,
+        judged=judged, judge=judge,
+    )  # fmt: skip
+    record |= {"base": base, "value": value, "env": env, "rollouts": str(rollouts)} | judge_record(policy)
     return write_record(record, out)

@@ -82,6 +82,7 @@ def evaluate(
     progress: Callable[[int], None] | None = None,
     value_traces: list | None = None,
     episode_frames: list | None = None,
+    attempt_traces: list | None = None,
 ) -> list[EpisodeOutcome]:
     """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch).
 
@@ -90,11 +91,15 @@ def evaluate(
     value distributions ``[steps, B]`` up to its end (a bgr policy with ``record_values``). ``episode_frames``, a
     list, receives each episode's frames as a LeRobot dataset would hold them (the observation acted on, the
     action the env was given, ``next.reward`` 1 on the step that succeeded and 0 elsewhere): the base policy's own
-    rollouts, to write with :func:`lerobot_bgr_envs.recording.write_episodes`.
+    rollouts, to write with :func:`lerobot_bgr_envs.recording.write_episodes`. ``attempt_traces``, a list,
+    receives each episode's ``(grasped [steps] bool, lag [steps])``: the attempt signals the step loop judged
+    each step with (:class:`StepRecord`), which decide where a ``--policy.judge`` rule lets the monitor trigger.
 
     What BGR did is read from the policy's :class:`StepRecord` stream only (``policy.telemetry``): triggers,
     recovery steps, and the positions it judged (where each attempt ended, and the successful one).
     """
+    if attempt_traces is not None and getattr(policy, "telemetry", None) is None:
+        raise ValueError("attempt_traces needs a policy that keeps step records (a bgr policy)")
     max_total = max_total_steps or 3 * horizon
     out: list[EpisodeOutcome] = []
     bar = tqdm(total=len(seeds), desc=desc, leave=False, disable=progress is not None)
@@ -125,6 +130,7 @@ def evaluate(
         triggers: list[list[int]] = [[] for _ in range(n)]
         seen = 0  # records of this rollout already read
         frames: list[list[dict]] = [[] for _ in range(n)]
+        signals: list[list[tuple[bool, float]]] = [[] for _ in range(n)]
         for _ in range(max_total):
             batch = preprocess_observation(obs)
             batch["task"] = [task] * n
@@ -135,6 +141,8 @@ def evaluate(
             was_recovery = np.array([r.recovering for r in records], bool) if records else np.zeros(n, bool)
             for r in records:
                 i = r.env_index
+                if attempt_traces is not None and not done[i]:
+                    signals[i].append((bool(r.grasped), float(r.attempt_lag)))
                 if r.triggered and not done[i]:
                     triggers[i].append(int(steps[i]))
                     grasped[i].append(bool(r.grasped))
@@ -175,6 +183,11 @@ def evaluate(
             env.close()
         if episode_frames is not None:
             episode_frames.extend(frames)
+        if attempt_traces is not None:
+            for sig in signals:
+                attempt_traces.append(
+                    (torch.tensor([g for g, _ in sig], dtype=torch.bool), torch.tensor([x for _, x in sig]))
+                )
         if value_traces is not None:
             trace = policy.value_trace()  # [steps, n, B]; the policy kept acting for finished envs: cut at each end
             value_traces.extend(trace[: steps[i], i].clone() for i in range(n))

@@ -189,3 +189,14 @@ def rollout_traces(value: Path, dataset) -> tuple[list, float | None]:
     with torch.no_grad():
         eps = predict_episodes(policy, pre, dataset)
     return [eps[i].probs for i in sorted(eps)], policy.config.expected_progress_per_step
+
+
+def episode_arrays(dataset) -> list[tuple[object, object]]:
+    """Per episode of a rollouts ``dataset`` (in episode order, as :func:`rollout_traces`): its raw actions
+    ``[T, A]`` and observed states ``[T, S]`` (``observation.state``), as numpy float64 arrays."""
+    import numpy as np
+
+    acts = np.asarray(dataset.hf_dataset["action"], np.float64)
+    states = np.asarray(dataset.hf_dataset["observation.state"], np.float64)
+    ep = np.asarray(dataset.hf_dataset["episode_index"])
+    return [(acts[ep == i], states[ep == i]) for i in sorted(set(ep.tolist()))]

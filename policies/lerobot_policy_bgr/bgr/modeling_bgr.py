@@ -14,7 +14,7 @@ from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController
 from lerobot_bgr.closed_loop import ClosedLoopRecovery
 from lerobot_bgr.recovery import ActionLayout, RetractRecovery
-from lerobot_bgr.step_loop import BGRStepLoop
+from lerobot_bgr.step_loop import BGRStepLoop, judge_mask
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
@@ -133,6 +133,12 @@ class BGRPolicy(PreTrainedPolicy):
             "num_bins": cfg.num_bins,
             "stride": cfg.value_stride,
         }
+
+    def judged_steps(self, grasped: Tensor, lag: Tensor) -> Tensor | None:
+        """Where this policy's monitor may trigger (``--policy.judge``), from an attempt's grasp and lag signals
+        (:func:`~lerobot_bgr.step_loop.attempt_signals`, or an evaluation's ``attempt_traces``): what a
+        calibration restricts each rollout's score to. None under the paper's rule (every step)."""
+        return judge_mask(self.config.judge, grasped, lag, self.config.action_space.obstruction_lag)
 
     def home_position(self, space: ActionSpace) -> Tensor | None:
         """The recovery's home: the config's, else the demos' mean start state (recorded by the value head);
