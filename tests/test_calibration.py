@@ -173,6 +173,7 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
     assert conformal["target_false_trigger_rate"] == 0.5 and conformal["quantile"] == 0.5
     few = calibration_record(outcomes, [slow, stuck], monitor, target_rate=0.1)
     assert few["progress_ratio"] == 1.0 and "it needs at least 9" in few["reason"]
+    assert few["per_rollout_min_ratio"] == [pytest.approx(min_progress_ratio(slow, 20, 2.0, RATE))]  # still kept
 
 
 def test_benchmark_calibration_falls_back_to_the_quantile_rule_and_says_why():
@@ -194,6 +195,11 @@ def test_benchmark_calibration_falls_back_to_the_quantile_rule_and_says_why():
     assert benchmark_calibration(outcomes[:3], traces[:3], monitor, None) == {
         k: v for k, v in few.items() if k != "conformal_refused"
     }
+    # under a preset's judge rule both rules score only the judged steps
+    masks = [torch.arange(len(t)) < 60 for t in traces]
+    judged = benchmark_calibration(outcomes[:3], traces[:3], monitor, 0.2, masks[:3], "before_grasp")
+    assert judged["judge"] == "before_grasp" and few["judge"] == "always"
+    assert judged["per_rollout_min_ratio"][0] == pytest.approx(min_progress_ratio(slow, 20, 2.0, RATE, masks[0]))
     assert 0 < min_progress_ratio(slow, 20, 2.0, RATE) < min_progress_ratio(fast, 20, 2.0, RATE) < 1 / 0.9
 
 

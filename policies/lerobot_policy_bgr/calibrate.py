@@ -90,7 +90,7 @@ def calibration_record(
     ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`;
     ``judged``, one mask per episode (or None for every step), the steps the ``judge`` rule lets it trigger at.
     """
-    from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio
+    from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio, min_progress_ratio
 
     k, n_std, rate = monitor["k"], monitor["n_std"], _rate(monitor)
     record = {
@@ -119,7 +119,13 @@ def calibration_record(
             )  # fmt: skip
         return record | cal.to_dict()
     except ValueError as err:
-        return record | {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
+        refused = {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
+        # the scores that made the rule refuse, so that a refused calibration can be read (or redone by hand)
+        masks = masks or [None] * len(successes)
+        refused["per_rollout_min_ratio"] = [
+            min_progress_ratio(t, k, n_std, rate, m) for t, m in zip(successes, masks, strict=True)
+        ]
+        return record | refused
 
 
 def run(args: argparse.Namespace) -> dict:
