@@ -125,6 +125,11 @@ def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int
                     pending.discard(f)
                     j = futures[f]
                     results[j.key] = f.result()  # re-raises a worker's error here
-            while not q.empty():
-                bar.update(q.get())
+            # a worker's last counts can still be in flight after its job returned (the queue's feeder thread
+            # flushes them): wait for them, not for q.empty(), which can say "empty" before they land
+            while bar.n < total:
+                try:
+                    bar.update(q.get(timeout=10.0))
+                except queue_mod.Empty:
+                    break
     return results
