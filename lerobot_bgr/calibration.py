@@ -57,7 +57,10 @@ def min_progress_ratio(
     return float(ub.min()) / (k * expected_progress_per_step)
 
 
-def _scores(traces, judged, k, n_std, rate) -> list[float]:
+def rollout_scores(
+    traces: Sequence[Tensor], k: int, n_std: float, rate: float, judged: Sequence[Tensor | None] | None = None
+) -> list[float]:
+    """:func:`min_progress_ratio` of each rollout, restricted by its mask in ``judged`` (None: every step)."""
     if judged is not None and len(judged) != len(traces):
         raise ValueError(f"judged holds {len(judged)} masks for {len(traces)} rollouts")
     masks = judged if judged is not None else [None] * len(traces)
@@ -128,7 +131,7 @@ def calibrate_progress_ratio(
         raise ValueError(f"quantile must lie in [0, 1), got {quantile}")
     if not 0 < margin <= 1:
         raise ValueError(f"margin must lie in (0, 1], got {margin}")
-    minima = _scores(successful_traces, judged, k, n_std, expected_progress_per_step)
+    minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
     # a rollout that lost progress with confidence (minimum <= 0) triggers at any ratio: it made a mistake it
     # recovered from by itself, and says nothing about how slow a working attempt may be
     usable = torch.tensor([m for m in minima if 0 < m < math.inf], dtype=torch.float64)
@@ -176,7 +179,7 @@ def conformal_progress_ratio(
         raise ValueError(f"margin must lie in (0, 1], got {margin}")
     if not successful_traces:
         raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
-    minima = _scores(successful_traces, judged, k, n_std, expected_progress_per_step)
+    minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
     n = len(minima)
     j = math.floor(target_false_trigger_rate * (n + 1))
     if j < 1:

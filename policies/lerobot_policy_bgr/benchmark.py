@@ -69,7 +69,7 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
             o, (t, monitor, m) = done[("train", "base", seed, i)]  # monitor: as bgr will run it on this model
             outcomes += o
             traces += t
-            judged += m if m is not None else [None] * len(o)
+            judged += m
         record = benchmark_calibration(outcomes, traces, monitor, preset.calibration_target_rate, judged, judge)
         if "reason" in record:  # neither rule could set a ratio
             rule = f"the paper's: {record['reason']}"

@@ -39,8 +39,8 @@ class EvalJob:
 
     def __call__(self, progress=None) -> tuple[list, list | None]:
         """Outcomes, and for ``bgr`` the last batch's telemetry (the delta-value trace figure); with
-        ``record_values`` in ``overrides``, every episode's value distributions, the monitor's settings and,
-        under a ``judge`` rule other than the paper's, each episode's judged steps instead (calibration)."""
+        ``record_values`` in ``overrides``, every episode's value distributions, the monitor's settings and
+        each episode's judged steps (None under the paper's ``judge`` rule: every step) instead (calibration)."""
         import torch
 
         from lerobot_policy_bgr.evaluate import evaluate
@@ -53,7 +53,7 @@ class EvalJob:
                 self.overrides, **preset_obs(self.preset),
             )  # fmt: skip
         values = [] if self.overrides.get("record_values") else None
-        signals = [] if values is not None and policy.config.judge != "always" else None
+        signals = [] if values is not None else None
         outcomes = evaluate(
             policy,
             pre,
@@ -68,8 +68,7 @@ class EvalJob:
             attempt_traces=signals,
         )
         if values is not None:
-            judged = None if signals is None else [policy.judged_steps(g, lag) for g, lag in signals]
-            return outcomes, (values, policy.monitor_kwargs(), judged)
+            return outcomes, (values, policy.monitor_kwargs(), [policy.judged_steps(g, lag) for g, lag in signals])
         trace = None
         if self.method == "bgr":
             # the last batch's records, cut where each episode ended (finished envs keep stepping)

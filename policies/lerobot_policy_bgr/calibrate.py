@@ -90,7 +90,7 @@ def calibration_record(
     ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`;
     ``judged``, one mask per episode (or None for every step), the steps the ``judge`` rule lets it trigger at.
     """
-    from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio, min_progress_ratio
+    from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio, rollout_scores
 
     k, n_std, rate = monitor["k"], monitor["n_std"], _rate(monitor)
     record = {
@@ -104,8 +104,6 @@ def calibration_record(
     won = [o.success for o in outcomes]
     successes = [t for t, ok in zip(traces, won, strict=True) if ok]
     masks = None if judged is None else [m for m, ok in zip(judged, won, strict=True) if ok]
-    if masks is not None and all(m is None for m in masks):
-        masks = None
     try:
         if target_rate is not None:
             cal = conformal_progress_ratio(
@@ -121,10 +119,7 @@ def calibration_record(
     except ValueError as err:
         refused = {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
         # the scores that made the rule refuse, so that a refused calibration can be read (or redone by hand)
-        masks = masks or [None] * len(successes)
-        refused["per_rollout_min_ratio"] = [
-            min_progress_ratio(t, k, n_std, rate, m) for t, m in zip(successes, masks, strict=True)
-        ]
+        refused["per_rollout_min_ratio"] = rollout_scores(successes, k, n_std, rate, masks)
         return record | refused
 
 
