@@ -13,7 +13,8 @@ value head's trace of each, under the two ``--policy.judge`` rules:
 
 * ``always`` (the paper): the first trigger anywhere;
 * ``before_grasp``: the first trigger at a step no grasp had been commanded before (the gripper
-  ``--grasp-threshold`` or more from its first, open, command), so a failed grasp is left to the base;
+  ``--grasp-threshold`` or more from ``--gripper-open``, as the step loop judges it), so a failed grasp is
+  left to the base;
 * ``before_grasp_or_obstructed@L``: also after the grasp once the robot's lag behind its commands exceeded ``L``
   (``--obstruction-lag``; the monitor reads every value either way, as the policy's does).
 
@@ -35,23 +36,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.progress import upper_bound_unchecked
+from lerobot_bgr.step_loop import attempt_signals
 from lerobot_policy_bgr.rollouts import episode_arrays, load_rollouts, rollout_traces
 
 
-def grasp_step(actions: np.ndarray, gripper: int, threshold: float) -> int | None:
-    """The first step whose action commands a grasp (the gripper ``threshold`` from the episode's first
-    command, which opens it), None if none does."""
-    hit = np.flatnonzero(np.abs(actions[:, gripper] - actions[0, gripper]) >= threshold)
-    return int(hit[0]) if hit.size else None
-
-
-def lags(actions: np.ndarray, states: np.ndarray, dims: list[int]) -> np.ndarray:
-    """``[T]``: at step ``t``, how far the position observed then is from the target commanded at ``t - 1``
-    (0 at step 0), as the step loop measures it for absolute targets."""
-    out = np.zeros(len(actions))
-    out[1:] = np.linalg.norm(actions[:-1, dims] - states[1:, dims], axis=1)
-    return out
+def attempt(actions: np.ndarray, states: np.ndarray, args) -> tuple[int | None, np.ndarray]:
+    """The step loop's own per-step signals for one recorded rollout
+    (:func:`lerobot_bgr.step_loop.attempt_signals`, absolute end-effector targets): the first step whose action
+    commands a grasp (the gripper ``--grasp-threshold`` or more from ``--gripper-open``; None if none does), and
+    ``[T]`` the largest lag up to each step between a commanded target and the position observed one step later."""
+    space = ActionSpace(
+        "absolute_ee", actions.shape[1], states.shape[1], tuple(args.position_dims), tuple(args.position_dims),
+        gripper=args.gripper_dim % actions.shape[1], gripper_open=args.gripper_open,
+        grasp_threshold=args.grasp_threshold,
+    )  # fmt: skip
+    grasped, lag = attempt_signals(space, torch.as_tensor(actions), torch.as_tensor(states))
+    hit = np.flatnonzero(grasped.numpy())  # grasped[t]: an action before t commanded it
+    return (int(hit[0]) - 1 if hit.size else None), lag.double().numpy()
 
 
 def shortfalls(trace, monitor: dict) -> np.ndarray:
@@ -74,17 +77,16 @@ def first_allowed(short: np.ndarray, allowed: np.ndarray) -> int | None:
 def replay(trace, actions, states, monitor: dict, args) -> dict:
     """The first trigger under each judge rule (``before_grasp_or_obstructed@L`` for each ``--obstruction-lag``),
     and at the paper's first trigger whether the attempt had grasped and its largest lag."""
-    g = grasp_step(actions, args.gripper_dim, args.grasp_threshold)
-    lag = lags(actions, states, args.position_dims)
+    g, lag = attempt(actions, states, args)
     short = shortfalls(trace, monitor)
     t_always = first_allowed(short, np.ones(len(trace), bool))  # a monitor's first trigger: no restart before it
     before = np.arange(len(trace)) <= (len(trace) if g is None else g)
     rules = {"always": t_always, "before_grasp": first_allowed(short, before)}
     for x in args.obstruction_lag:
-        rules[f"before_grasp_or_obstructed@{x}"] = first_allowed(short, before | (np.maximum.accumulate(lag) > x))
+        rules[f"before_grasp_or_obstructed@{x}"] = first_allowed(short, before | (lag > x))
     at = {}
     if t_always is not None:
-        at = {"grasped": g is not None and g < t_always, "lag": float(lag[: t_always + 1].max())}
+        at = {"grasped": g is not None and g < t_always, "lag": float(lag[t_always])}
     return {"grasp_step": g, **rules, "trigger": at}
 
 
@@ -124,6 +126,7 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=20)
     ap.add_argument("--n-std", type=float, default=2.0)
     ap.add_argument("--gripper-dim", type=int, default=-1, help="action dim of the gripper")
+    ap.add_argument("--gripper-open", type=float, default=-1.0, help="as --policy.action_space.gripper_open")
     ap.add_argument("--grasp-threshold", type=float, default=1.0, help="as --policy.action_space.grasp_threshold")
     ap.add_argument("--position-dims", type=int, nargs="+", default=[0, 1, 2], help="action and state dims")
     ap.add_argument("--obstruction-lag", type=float, nargs="+", default=[0.035, 0.045, 0.06],

@@ -5,6 +5,7 @@ from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,13 +18,20 @@ def _script():
     return mod
 
 
-def test_grasp_step_and_lag_match_the_step_loop_definitions():
+def test_grasp_step_and_lag_are_the_step_loops_own():
     gr = _script()
     acts = np.array([[0.0, 0, 0, -1.0], [0.1, 0, 0, -0.9], [0.2, 0, 0, 0.5], [0.2, 0, 0, 1.0]])
     states = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.1, 0, 0], [0.1, 0, 0]])  # follows a step late, then held
-    assert gr.grasp_step(acts, -1, 1.0) == 2  # -0.9 is still open; 0.5 is 1.5 from the first command
-    assert gr.grasp_step(acts, -1, 2.5) is None
-    np.testing.assert_allclose(gr.lags(acts, states, [0, 1, 2]), [0.0, 0.0, 0.0, 0.1])
+    args = Namespace(gripper_dim=-1, gripper_open=-1.0, grasp_threshold=1.0, position_dims=[0, 1, 2])
+    g, lag = gr.attempt(acts, states, args)
+    assert g == 2  # -0.9 is still open; 0.5 is 1.5 from the open command
+    np.testing.assert_allclose(lag, [0.0, 0.0, 0.0, 0.1])  # the largest lag so far, as the loop judges it
+    assert gr.attempt(acts, states, Namespace(**{**vars(args), "grasp_threshold": 2.5}))[0] is None
+    # "open" is the configured command, not the episode's first one (a rollout may start half closed)
+    assert gr.attempt(acts, states, Namespace(**{**vars(args), "gripper_open": 1.0}))[0] == 0
+    held = states.copy()
+    held[3] = 0.0  # falls back: the lag at 3 is 0.2, and it stays the largest after
+    assert gr.attempt(np.vstack([acts, acts[-1:]]), np.vstack([held, held[-1:]]), args)[1][-1] == pytest.approx(0.2)
 
 
 def test_before_grasp_judges_only_up_to_the_grasp_and_the_summary_counts_rules():
@@ -36,7 +44,9 @@ def test_before_grasp_judges_only_up_to_the_grasp_and_the_summary_counts_rules()
     trace[30:] = 0.0
     trace[30:, 0] = 1.0  # V falls to 0 at step 30
     monitor = {"expected_progress_per_step": 0.01, "k": 5, "n_std": 2.0, "progress_ratio": 1.0, "num_bins": B}
-    args = Namespace(gripper_dim=-1, grasp_threshold=1.0, position_dims=[0, 1, 2], obstruction_lag=[0.1])
+    args = Namespace(
+        gripper_dim=-1, gripper_open=-1.0, grasp_threshold=1.0, position_dims=[0, 1, 2], obstruction_lag=[0.1]
+    )
     states = np.zeros((T, 3))
     early, late = np.zeros((T, 4)), np.zeros((T, 4))
     early[:, 3], late[:, 3] = -1.0, -1.0
@@ -47,7 +57,7 @@ def test_before_grasp_judges_only_up_to_the_grasp_and_the_summary_counts_rules()
     assert a["always"] is None and b["always"] is not None and b["before_grasp"] is None
     c = gr.replay(trace, late, states, monitor, args)
     assert c["always"] == c["before_grasp"] is not None and not c["trigger"]["grasped"]
-    assert c["trigger"]["lag"] == 0.2 and b["trigger"]["grasped"] and b["trigger"]["lag"] == 0.0
+    assert c["trigger"]["lag"] == pytest.approx(0.2) and b["trigger"]["grasped"] and b["trigger"]["lag"] == 0.0
     # after the grasp only a held-back robot is judged: b follows its commands (lag 0), c lags 0.2
     assert b["before_grasp_or_obstructed@0.1"] is None and c["before_grasp_or_obstructed@0.1"] == c["always"]
     held = early.copy()
