@@ -14,7 +14,10 @@ field; values are parsed as JSON where they can be, else kept as text; ``value_p
 with another value head on the same base). ``--bench`` is a ``lerobot-bgr
 benchmark`` output directory (or one with its ``models/`` layout); the calibrated ratio is read from its
 ``results.json``, or from ``--calibration``: another benchmark's ``results.json`` or a ``lerobot-bgr calibrate``
-record (one model). A variant's own ``progress_ratio`` wins over either.
+record (one model). A variant's own ``progress_ratio`` wins over either. ``--common-noise`` gives every episode its
+own diffusion-noise stream seeded by its start state (``evaluate(..., common_noise=True)``): the variants then
+act identically on a start state until they first draw differently, so the sign test sees what they do
+differently, not their noise (pair such a run only with runs made the same way).
 """
 
 from __future__ import annotations
@@ -85,6 +88,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--first-seed", type=int, default=300_000, help="start states away from the benchmark's")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument(
+        "--common-noise", action="store_true", help="each episode its own noise stream, seeded by its start state"
+    )
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args()
     try:
@@ -121,7 +127,8 @@ def main() -> None:
                     raise SystemExit(f"variant {variants[i][0]!r}: value_policy_path {value} is not a directory")
             for part, chunk in enumerate((seeds[:half], seeds[half:])):
                 job = EvalJob(
-                    args.env, args.variant, method, model, base, value, preset, chunk, horizon, over, 2 * i + part
+                    args.env, args.variant, method, model, base, value, preset, chunk, horizon, over, 2 * i + part,
+                    args.common_noise,
                 )
                 jobs.append(job)
     log_line(f"{args.env}/{args.variant}: {', '.join(v[0] for v in variants)} on start states {seeds[0]}..{seeds[-1]}")
@@ -142,6 +149,7 @@ def main() -> None:
         "seeds": seeds,
         "model_seeds": list(preset.model_seeds),
         "variants": {name: {"method": m, "overrides": o} for name, m, o in variants},
+        "common_noise": args.common_noise,
         "seconds": round(time.time() - t0, 1),
     }
     for name, eps in episodes.items():

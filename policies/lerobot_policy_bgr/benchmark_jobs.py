@@ -32,6 +32,7 @@ class EvalJob:
     horizon: int
     overrides: dict = field(default_factory=dict)  # BGRConfig fields, e.g. the calibrated progress_ratio
     part: int = 0  # tells apart jobs that split one evaluation's seeds
+    common_noise: bool = False  # each episode its own seeded noise stream (evaluate's common_noise)
 
     @property
     def key(self) -> tuple[str, str, int, int]:
@@ -66,6 +67,7 @@ class EvalJob:
             progress=progress,
             value_traces=values,
             attempt_traces=signals,
+            common_noise=self.common_noise,
         )
         if values is not None:
             return outcomes, (values, policy.monitor_kwargs(), [policy.judged_steps(g, lag) for g, lag in signals])

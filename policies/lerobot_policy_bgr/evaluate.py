@@ -83,6 +83,7 @@ def evaluate(
     value_traces: list | None = None,
     episode_frames: list | None = None,
     attempt_traces: list | None = None,
+    common_noise: bool = False,
 ) -> list[EpisodeOutcome]:
     """Roll ``policy`` out once per seed, ``batch_size`` envs at a time (one policy reset per batch).
 
@@ -95,11 +96,18 @@ def evaluate(
     receives each episode's ``(grasped [steps] bool, lag [steps])``: the attempt signals the step loop judged
     each step with (:class:`StepRecord`), which decide where a ``--policy.judge`` rule lets the monitor trigger.
 
+    ``common_noise`` gives each episode its own diffusion-noise stream seeded by its seed
+    (:meth:`BGRPolicy.seed_noise`), so its rollout does not depend on the other episodes of its batch, and two
+    methods evaluated on the same seeds act identically until they first draw differently (common random
+    numbers: paired comparisons see the methods' difference, not their noise).
+
     What BGR did is read from the policy's :class:`StepRecord` stream only (``policy.telemetry``): triggers,
     recovery steps, and the positions it judged (where each attempt ended, and the successful one).
     """
     if attempt_traces is not None and getattr(policy, "telemetry", None) is None:
         raise ValueError("attempt_traces needs a policy that keeps step records (a bgr policy)")
+    if common_noise and not callable(getattr(policy, "seed_noise", None)):
+        raise ValueError("common_noise needs a policy with per-env noise streams (a bgr policy: seed_noise)")
     max_total = max_total_steps or 3 * horizon
     out: list[EpisodeOutcome] = []
     bar = tqdm(total=len(seeds), desc=desc, leave=False, disable=progress is not None)
@@ -113,6 +121,8 @@ def evaluate(
         obs_list = [env.reset(seed=int(seed))[0] for env, seed in zip(envs, chunk, strict=True)]
         obs = concatenate(space, obs_list, create_empty_array(space, n))
         policy.reset()
+        if common_noise:
+            policy.seed_noise(chunk)
         done = np.zeros(n, bool)
         success = np.zeros(n, bool)
         steps = np.zeros(n, int)

@@ -18,7 +18,7 @@ from lerobot_bgr.step_loop import BGRStepLoop, judge_mask
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
-from lerobot_policy_bgr.bgr.sampling import generate_candidates
+from lerobot_policy_bgr.bgr.sampling import NoiseStreams, generate_candidates
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
 from lerobot_policy_bgr.checkpoint_safety import check_bgr_checkpoint, local_checkpoint
 
@@ -89,6 +89,7 @@ class BGRPolicy(PreTrainedPolicy):
             self.action_space = self.build_action_space()
             self.make_step_loop(1)  # home, skew scale, recovery, monitor: refused now rather than at step 1
         self._state: _RolloutState | None = None
+        self._noise: NoiseStreams | None = None  # per-env noise streams of this rollout (seed_noise)
         self._rerun = None
         self._last_records: list[StepRecord] = []
         self._episode = 0  # rollouts since construction (telemetry_path's episode index)
@@ -301,6 +302,13 @@ class BGRPolicy(PreTrainedPolicy):
             self._last_value_probs = self._state.value_probs
             self._episode += 1
         self._state = None
+        self._noise = None
+
+    def seed_noise(self, seeds) -> None:
+        """Until the next :meth:`reset`, env ``i`` of the rollout draws its diffusion noise from a stream seeded
+        by ``seeds[i]`` (common random numbers for comparing methods on matched start states; refused for a
+        base that does not denoise deterministically: :class:`~lerobot_policy_bgr.bgr.sampling.NoiseStreams`)."""
+        self._noise = NoiseStreams(self.base, seeds)
 
     def _check_finite(self, batch: dict[str, Tensor]) -> None:
         for key, x in batch.items():
@@ -346,9 +354,11 @@ class BGRPolicy(PreTrainedPolicy):
         """``counts[i]`` raw action chunks for each listed env in ONE diffusion call: ``[sum(counts), T, A]``.
 
         ``noise`` (``[sum(counts), horizon, A]``) fixes the initial diffusion noise, e.g. to compare with
-        per-env calls; by default every row draws its own.
+        per-env calls; by default every row draws its own, from each env's stream after :meth:`seed_noise`.
         """
         rows = torch.repeat_interleave(env_ids, counts)
+        if noise is None and self._noise is not None:
+            noise = self._noise.draw(env_ids, counts).to(next(self.base.parameters()).device)
         # normalised [R, n_action_steps, A]; each env's observations encoded once for all its candidates, which
         # are denoised in candidate_num_inference_steps steps where set
         cfg = self.config

@@ -12,6 +12,9 @@ chunks of an env that draws N > 1 candidates in fewer steps than the base's own 
 denoising loop is most of what skew costs, and a DDIM sampler with fewer steps is the standard way to trade a
 little sample quality for time. An env drawing one chunk keeps the base's steps (it is the base policy then).
 
+:class:`NoiseStreams` (``evaluate(..., common_noise=True)``, the benchmark tools' ``--common-noise``) gives each
+env of a rollout its own seeded noise stream, for comparisons between methods on common random numbers.
+
 It relies on two methods of LeRobot 0.6.1's ``DiffusionModel`` (``_prepare_global_conditioning`` and
 ``conditional_sample``, the two halves of its ``generate_actions``); a base without them (another LeRobot
 version, another diffusion-style policy) is sampled through its public ``predict_action_chunk`` on repeated rows.
@@ -114,3 +117,36 @@ def generate_candidates(
     out[row_many.to(out.device)] = parts[True]
     out[~row_many.to(out.device)] = parts[False]
     return out
+
+
+class NoiseStreams:
+    """Common random numbers for matched comparisons: one seeded noise stream per env of a rollout.
+
+    By default every chunk's initial noise comes from torch's global generator, in the order of the batch's rows,
+    so an env's chunks depend on how many chunks the other envs of its batch drew (a bgr env that has failed
+    draws N) -- two methods run on the same start states then differ by noise as well as by method, before
+    either has done anything different. With streams, env ``i`` draws from its own generator seeded by
+    ``seeds[i]`` (its episode's seed): its chunks depend on that seed and its own draws only, so two methods on
+    one start state act identically until they first draw differently (bgr: after its first trigger), and a
+    paired test compares what the methods do, not their noise. Exact for a deterministic denoising loop only
+    (DDIM: LeRobot's ``conditional_sample`` adds no noise after the first); DDPM adds noise from the global
+    generator at every step, so it is refused, as is a base whose sampler cannot be handed the noise."""
+
+    def __init__(self, base, seeds) -> None:
+        scheduler = getattr(base.config, "noise_scheduler_type", None)
+        if not splits_encoding(base) or scheduler != "DDIM":
+            raise ValueError(
+                f"common noise needs a LeRobot diffusion base with the deterministic DDIM sampler "
+                f"(--policy.noise_scheduler_type=DDIM); this base is {type(base).__name__} with "
+                f"noise_scheduler_type={scheduler!r}, whose denoising draws from torch's global generator"
+            )
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        self.shape = (base.config.horizon, base.config.action_feature.shape[0])
+
+    def draw(self, env_ids: Tensor, counts: Tensor) -> Tensor:
+        """``[sum(counts), horizon, A]``: ``counts[i]`` initial noises for env ``env_ids[i]``, from its stream."""
+        ids = env_ids.tolist()
+        if any(not 0 <= e < len(self.generators) for e in ids):
+            raise ValueError(f"noise streams were seeded for {len(self.generators)} envs, asked for env {ids}")
+        pairs = zip(ids, counts.tolist(), strict=True)
+        return torch.cat([torch.randn((c, *self.shape), generator=self.generators[e]) for e, c in pairs])
