@@ -36,6 +36,15 @@ def make_checkpoint(
     return small_models.make_checkpoint(cfg, root, out, repo, steps=steps, batch_size=batch_size, lr=lr, seed=seed)
 
 
+def untrained_checkpoints(tmp: Path, episodes: int = 8) -> tuple[Path, Path]:
+    """A random-weight diffusion base and value head in lerobot-train's layout, on a few point demos (plumbing
+    tests: their outputs are noise-driven)."""
+    record_point_demos(tmp / "demos", episodes=episodes)
+    base = make_checkpoint(tiny_diffusion_config(), tmp / "demos", tmp / "base")
+    value = make_checkpoint(point_value_config(), tmp / "demos", tmp / "value")
+    return base, value
+
+
 # The geometry of the planar point robot, as bgr config overrides and as the equivalent CLI flags.
 POINT_GEOMETRY = BGR_GEOMETRY
 

@@ -6,7 +6,7 @@ differently (bgr: after its first trigger)."""
 import numpy as np
 import pytest
 import torch
-from point_policies import make_bgr, make_checkpoint, point_value_config, record_point_demos, tiny_diffusion_config
+from point_policies import make_bgr, untrained_checkpoints
 
 from lerobot_bgr_envs.point import PointGoalsEnv
 from lerobot_policy_bgr.bgr.sampling import NoiseStreams
@@ -18,11 +18,7 @@ SEEDS = [3, 0, 7, 1]
 @pytest.fixture(scope="module")
 def ckpts(tmp_path_factory):
     """Untrained (random-weight) sub-policies: the chunks are noise-driven, so any noise leak shows."""
-    tmp = tmp_path_factory.mktemp("noise")
-    record_point_demos(tmp / "demos", episodes=8)
-    base = make_checkpoint(tiny_diffusion_config(), tmp / "demos", tmp / "base")
-    value = make_checkpoint(point_value_config(), tmp / "demos", tmp / "value")
-    return base, value
+    return untrained_checkpoints(tmp_path_factory.mktemp("noise"))
 
 
 def wavy_values(batch) -> torch.Tensor:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from lerobot.envs.utils import preprocess_observation
-from point_policies import make_bgr, make_checkpoint, point_value_config, record_point_demos, tiny_diffusion_config
+from point_policies import make_bgr, untrained_checkpoints
 
 from lerobot_bgr import progress_upper_bound
 from lerobot_bgr_envs.point import PointGoalsEnv
@@ -14,11 +14,7 @@ from lerobot_bgr_envs.point import PointGoalsEnv
 
 @pytest.fixture(scope="module")
 def ckpts(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("stride")
-    record_point_demos(tmp / "demos", episodes=8)
-    base = make_checkpoint(tiny_diffusion_config(), tmp / "demos", tmp / "base")
-    value = make_checkpoint(point_value_config(), tmp / "demos", tmp / "value")
-    return base, value
+    return untrained_checkpoints(tmp_path_factory.mktemp("stride"))
 
 
 def batch_of(n: int):
