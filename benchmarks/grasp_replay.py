@@ -42,10 +42,10 @@ from lerobot_bgr.step_loop import attempt_signals
 from lerobot_policy_bgr.rollouts import episode_arrays, load_rollouts, rollout_traces
 
 
-def attempt(actions: np.ndarray, states: np.ndarray, args) -> tuple[int | None, np.ndarray]:
+def attempt(actions: np.ndarray, states: np.ndarray, args) -> tuple[np.ndarray, np.ndarray]:
     """The step loop's own per-step signals for one recorded rollout
-    (:func:`lerobot_bgr.step_loop.attempt_signals`, absolute end-effector targets): the first step whose action
-    commands a grasp (the gripper ``--grasp-threshold`` or more from ``--gripper-open``; None if none does), and
+    (:func:`lerobot_bgr.step_loop.attempt_signals`, absolute end-effector targets): ``[T]`` whether an action
+    before each step commanded a grasp (the gripper ``--grasp-threshold`` or more from ``--gripper-open``), and
     ``[T]`` the largest lag up to each step between a commanded target and the position observed one step later."""
     space = ActionSpace(
         "absolute_ee", actions.shape[1], states.shape[1], tuple(args.position_dims), tuple(args.position_dims),
@@ -53,8 +53,7 @@ def attempt(actions: np.ndarray, states: np.ndarray, args) -> tuple[int | None, 
         grasp_threshold=args.grasp_threshold,
     )  # fmt: skip
     grasped, lag = attempt_signals(space, torch.as_tensor(actions), torch.as_tensor(states))
-    hit = np.flatnonzero(grasped.numpy())  # grasped[t]: an action before t commanded it
-    return (int(hit[0]) - 1 if hit.size else None), lag.double().numpy()
+    return grasped.numpy(), lag.double().numpy()
 
 
 def shortfalls(trace, monitor: dict) -> np.ndarray:
@@ -77,16 +76,18 @@ def first_allowed(short: np.ndarray, allowed: np.ndarray) -> int | None:
 def replay(trace, actions, states, monitor: dict, args) -> dict:
     """The first trigger under each judge rule (``before_grasp_or_obstructed@L`` for each ``--obstruction-lag``),
     and at the paper's first trigger whether the attempt had grasped and its largest lag."""
-    g, lag = attempt(actions, states, args)
+    grasped, lag = attempt(actions, states, args)
+    hit = np.flatnonzero(grasped)
+    g = int(hit[0]) - 1 if hit.size else None  # the step whose action commanded the grasp
     short = shortfalls(trace, monitor)
     t_always = first_allowed(short, np.ones(len(trace), bool))  # a monitor's first trigger: no restart before it
-    before = np.arange(len(trace)) <= (len(trace) if g is None else g)
+    before = ~grasped
     rules = {"always": t_always, "before_grasp": first_allowed(short, before)}
     for x in args.obstruction_lag:
         rules[f"before_grasp_or_obstructed@{x}"] = first_allowed(short, before | (lag > x))
     at = {}
     if t_always is not None:
-        at = {"grasped": g is not None and g < t_always, "lag": float(lag[t_always])}
+        at = {"grasped": bool(grasped[t_always]), "lag": float(lag[t_always])}
     return {"grasp_step": g, **rules, "trigger": at}
 
 

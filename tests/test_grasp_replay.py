@@ -23,12 +23,13 @@ def test_grasp_step_and_lag_are_the_step_loops_own():
     acts = np.array([[0.0, 0, 0, -1.0], [0.1, 0, 0, -0.9], [0.2, 0, 0, 0.5], [0.2, 0, 0, 1.0]])
     states = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.1, 0, 0], [0.1, 0, 0]])  # follows a step late, then held
     args = Namespace(gripper_dim=-1, gripper_open=-1.0, grasp_threshold=1.0, position_dims=[0, 1, 2])
-    g, lag = gr.attempt(acts, states, args)
-    assert g == 2  # -0.9 is still open; 0.5 is 1.5 from the open command
+    grasped, lag = gr.attempt(acts, states, args)
+    assert grasped.tolist() == [False, False, False, True]  # -0.9 is still open; 0.5 (step 2) is 1.5 from it
     np.testing.assert_allclose(lag, [0.0, 0.0, 0.0, 0.1])  # the largest lag so far, as the loop judges it
-    assert gr.attempt(acts, states, Namespace(**{**vars(args), "grasp_threshold": 2.5}))[0] is None
+    assert not gr.attempt(acts, states, Namespace(**{**vars(args), "grasp_threshold": 2.5}))[0].any()
     # "open" is the configured command, not the episode's first one (a rollout may start half closed)
-    assert gr.attempt(acts, states, Namespace(**{**vars(args), "gripper_open": 1.0}))[0] == 0
+    opened_high = gr.attempt(acts, states, Namespace(**{**vars(args), "gripper_open": 1.0}))[0]
+    assert opened_high.tolist() == [False, True, True, True]
     held = states.copy()
     held[3] = 0.0  # falls back: the lag at 3 is 0.2, and it stays the largest after
     assert gr.attempt(np.vstack([acts, acts[-1:]]), np.vstack([held, held[-1:]]), args)[1][-1] == pytest.approx(0.2)
