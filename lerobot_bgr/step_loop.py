@@ -8,7 +8,8 @@ failures (Eq. skew, in the action space's position units divided by ``skew_scale
 which of a candidate's points are judged: all of them, the paper's, or beyond it where the chunk is going;
 ``avoid`` which failures are remembered: all, the paper's, or beyond it only those that came before the
 attempt commanded a grasp, or those in which the robot lagged its commands by over ``obstruction_lag``;
-``judge`` whether the test stops once an attempt commands a grasp (unless the robot lags), beyond it).
+``judge`` whether the test stops once an attempt commands a grasp (unless the robot lags), beyond it;
+``first_chunks``, beyond it, how many chunks of each attempt after a failure are skewed, the rest drawn once).
 
 The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
 that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
@@ -110,6 +111,7 @@ class BGRStepLoop:
         skew_points: str = "chunk",
         heading_gain: float = 1.0,
         min_distance: float | None = None,
+        first_chunks: int | None = None,
         avoid: str = "all",
         judge: str = "always",
         obstruction_lag: float | None = None,
@@ -124,6 +126,8 @@ class BGRStepLoop:
             raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
         if min_distance is not None and not min_distance > 0:
             raise ValueError(f"min_distance must be > 0, got {min_distance}")
+        if first_chunks is not None and not first_chunks >= 1:
+            raise ValueError(f"first_chunks must be >= 1, got {first_chunks}")
         if avoid not in AVOID_RULES:
             raise ValueError(f"unknown avoid rule {avoid!r}; expected one of {AVOID_RULES}")
         if judge not in JUDGE_RULES:
@@ -150,12 +154,15 @@ class BGRStepLoop:
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
         self.skew_points, self.heading_gain, self.min_distance = skew_points, heading_gain, min_distance
+        self.first_chunks = first_chunks
         self.avoid, self.judge, self.obstruction_lag = avoid, judge, obstruction_lag
         # per env: has the current attempt (since the episode began or the last recovery) commanded a grasp?
         self.attempt_grasped = torch.zeros(n, dtype=torch.bool)
         # per env: the largest gap in the current attempt between a commanded position and the position observed
         # one step later (state units; telemetry: a robot held back by an obstacle lags its commands)
         self.attempt_lag = torch.zeros(n)
+        # per env: chunks executed in the current attempt (``first_chunks``: only the first ones are skewed)
+        self.attempt_chunks = torch.zeros(n, dtype=torch.long)
         self._prev_observed: Tensor | None = None
         self._prev_policy = torch.zeros(n, dtype=torch.bool)  # last step's action came from the policy
         self.queue = torch.zeros(n, chunk_size, space.action_dim)
@@ -180,6 +187,7 @@ class BGRStepLoop:
         self.fresh[ids] = True
         self.attempt_grasped[ids] = False
         self.attempt_lag[ids] = 0.0
+        self.attempt_chunks[ids] = 0
         self._prev_policy[ids] = False
         if self.last_action is not None:
             self.last_action[ids] = 0
@@ -224,6 +232,7 @@ class BGRStepLoop:
         self.cursor[triggered] = self.chunk_size
         self.attempt_grasped[triggered] = False  # the next attempt starts after the recovery
         self.attempt_lag[triggered] = 0.0
+        self.attempt_chunks[triggered] = 0
         actions = torch.empty(n, sp.action_dim)
         recovering = ctrl.recovering.clone()
         outcomes = [""] * n
@@ -244,6 +253,9 @@ class BGRStepLoop:
         if need.any():
             ids = need.nonzero().flatten()
             counts = ctrl.num_samples_for(ids, self.num_samples)
+            if self.first_chunks is not None:  # past an attempt's first chunks, the base's own single draw
+                counts = torch.where(self.attempt_chunks[ids] < self.first_chunks, counts, 1)
+            self.attempt_chunks[ids] += 1
             chunks = sample(ids, counts).float()
             if chunks.shape[1:] != (self.chunk_size, sp.action_dim):
                 raise ValueError(

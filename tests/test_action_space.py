@@ -305,3 +305,33 @@ def test_judge_and_remember_masks_follow_their_rules():
         judge_mask("sometimes", grasped, lag, None)
     with pytest.raises(ValueError, match="unknown avoid rule"):
         remember_mask("never", grasped, lag, None)
+
+
+@pytest.mark.parametrize("first_chunks,want", [(None, [4, 4, 4, 4]), (2, [4, 4, 1, 1])])
+def test_skew_first_chunks_skews_only_the_first_chunks_of_each_attempt(first_chunks, want):
+    """Beyond the paper (``skew.first_chunks``): after each recovery only an attempt's first chunks draw N
+    candidates, the rest one, as the base would; the count starts afresh with every attempt. The paper's
+    loop draws N for every chunk once a failure is remembered."""
+    loop = _loop(ee(), num_samples=4, first_chunks=first_chunks)
+    cands = torch.tensor([[[0.0, 0.0, 0.0, -1.0]] * 3] * 4)
+    state, calm, drop = torch.zeros(1, 5), torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+
+    def attempt_counts() -> list[int]:
+        """Recover from a trigger, then the chunk counts of the next four chunks of the attempt."""
+        while not loop.controller.recovering.any():
+            loop.step(state, drop, lambda i, c: cands[: int(c.sum())])
+        while loop.controller.recovering.any():
+            loop.step(state, calm, lambda i, c: cands[: int(c.sum())])
+        counts = []
+        while len(counts) < 4:
+            out = loop.step(state, calm, lambda i, c: cands[: int(c.sum())])
+            counts += out.counts.tolist()
+        return counts
+
+    first = [int(loop.step(state, calm, lambda i, c: cands[: int(c.sum())]).counts.sum()) for _ in range(6)]
+    assert first == [1, 0, 0, 1, 0, 0]  # no failure yet: the base's own draw, one per chunk of 3 steps
+    assert attempt_counts() == want
+    assert attempt_counts() == want  # the second attempt is counted from its own start
+    with pytest.raises(ValueError, match="first_chunks must be >= 1"):
+        _loop(ee(), first_chunks=0)

@@ -340,6 +340,7 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
     "--policy.skew.points=path": "--policy.skew.points must be one of chunk, end, heading",
     "--policy.skew.heading_gain=-1": "--policy.skew.heading_gain must be >= 0",
     "--policy.skew.min_distance=0": "--policy.skew.min_distance must be > 0",
+    "--policy.skew.first_chunks=0": "--policy.skew.first_chunks must be >= 1",
     "--policy.skew.avoid=never": "--policy.skew.avoid must be one of all, before_grasp, obstructed",
     "--policy.skew.avoid=obstructed": "--policy.skew.avoid=obstructed needs --policy.action_space.obstruction_lag",
     "--policy.action_space.obstruction_lag=-0.1": "--policy.action_space.obstruction_lag must be > 0",

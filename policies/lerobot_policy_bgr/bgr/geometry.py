@@ -248,6 +248,10 @@ class SkewConfig:
     # units above, metres for end-effector kinds) = the first of the N i.i.d. candidates whose judged points all
     # stay that far from every failure point (a typical draw that avoids them), the farthest only if none does
     min_distance: float | None = None
+    # beyond the paper: None = every chunk after a failure is skewed (Algorithm 1); k = only the first k chunks of
+    # each attempt (after each recovery) draw N candidates, the rest of the attempt one, as the base would: the
+    # strategy is picked where the attempt sets out, its execution left to the base (docs/decisions.md)
+    first_chunks: int | None = None
     # which detected failures are remembered and avoided: "all" (the paper); beyond it, only those that look
     # like a failed strategy (docs/decisions.md), the rest retried freely as failed executions: "before_grasp" =
     # attempts cut before they commanded a grasp (needs a gripper dim); "obstructed" = attempts in which the
@@ -264,6 +268,8 @@ class SkewConfig:
             raise ValueError(f"--policy.skew.heading_gain must be >= 0, got {self.heading_gain}")
         if self.min_distance is not None and not self.min_distance > 0:
             raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
+        if self.first_chunks is not None and not self.first_chunks >= 1:
+            raise ValueError(f"--policy.skew.first_chunks must be >= 1, got {self.first_chunks}")
         if self.avoid not in AVOID_RULES:
             raise ValueError(f"--policy.skew.avoid must be one of {', '.join(AVOID_RULES)}, got {self.avoid!r}")
 

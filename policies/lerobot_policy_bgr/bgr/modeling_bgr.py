@@ -255,6 +255,7 @@ class BGRPolicy(PreTrainedPolicy):
             skew_points=self.config.skew.points,
             heading_gain=self.config.skew.heading_gain,
             min_distance=self.config.skew.min_distance,
+            first_chunks=self.config.skew.first_chunks,
             avoid=self.config.skew.avoid,
             judge=self.config.judge,
             obstruction_lag=self.config.action_space.obstruction_lag,
