@@ -240,7 +240,11 @@ def test_calibrating_for_a_judge_rule_the_robot_cannot_run_is_refused_before_any
 
 def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     policy, _, _ = make_bgr(
-        *ckpts, mode="bgr_no_skew", num_samples=3, skew={"min_distance": 0.05}, action_space={"grasp_threshold": 0.5}
+        *ckpts,
+        mode="bgr_no_skew",
+        num_samples=3,
+        skew={"min_distance": 0.05, "first_chunks": 3},
+        action_space={"grasp_threshold": 0.5},
     )
     policy.save_pretrained(tmp_path / "bgr")
     files = {p.relative_to(tmp_path / "bgr").as_posix() for p in (tmp_path / "bgr").rglob("*") if p.is_file()}
@@ -251,9 +255,14 @@ def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     saved = json.loads((tmp_path / "bgr" / "config.json").read_text())
     assert saved["type"] == "bgr" and saved["base_policy_path"] is None and saved["mode"] == "bgr_no_skew"
     loaded = BGRPolicy.from_pretrained(tmp_path / "bgr")
-    assert loaded.config.num_samples == 3 and loaded.config.skew.min_distance == 0.05
+    assert (
+        loaded.config.num_samples == 3
+        and loaded.config.skew.min_distance == 0.05
+        and loaded.config.skew.first_chunks == 3
+    )
     loop = loaded.make_step_loop(1)
-    assert (loop.min_distance, loop.space.grasp_threshold) == (0.05, 0.5)  # nested choices reach the step loop
+    # nested choices reach the step loop
+    assert (loop.min_distance, loop.first_chunks, loop.space.grasp_threshold) == (0.05, 3, 0.5)
     for (k, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, msg=k)
 
