@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.benchmark_stats import matched_pairs, sign_test
+from lerobot_policy_bgr.benchmark_stats import matched_pairs, sign_test, wilson
 
 
 def early_first_trigger(episode: dict) -> bool:
@@ -113,11 +113,47 @@ def pair_table(ref: str, others: list[str]) -> tuple[list[dict], str]:
     return rows, "\n".join(lines)
 
 
+def plot_pairs(rows: list[dict], path: Path, title: str = ""):
+    """Success per variant with its 95 % Wilson interval, each bar labelled with its start states won and lost
+    against the reference (the first row) and the sign test's p: the table at a glance. Returns the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r["variant"] for r in rows]
+    rates = [r["success"] for r in rows]
+    ci = [wilson(round(r["success"] * r["episodes"]), r["episodes"]) for r in rows]
+    err = np.array(
+        [
+            [rate - lo for rate, (lo, _) in zip(rates, ci, strict=True)],
+            [hi - rate for rate, (_, hi) in zip(rates, ci, strict=True)],
+        ]
+    )
+    fig, ax = plt.subplots(figsize=(7, 0.55 * len(rows) + 1.2))
+    y = np.arange(len(rows))[::-1]
+    ax.barh(y, rates, xerr=err, color=["0.6"] + ["C0"] * (len(rows) - 1), capsize=3)
+    for yi, r in zip(y, rows, strict=True):
+        pr = r.get("vs_ref")
+        label = "reference" if pr is None else f"{len(pr['only_a'])} / {len(pr['only_b'])}, p = {pr['sign_test_p']:.2g}"
+        ax.text(1.02, yi, label, va="center", fontsize=8, transform=ax.get_yaxis_transform())
+    ax.set_yticks(y, names)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel(f"success ({rows[0]['episodes']} matched start states, 95 % Wilson interval)")
+    ax.set_title(title or f"paired with {names[0]}: start states only it / only {names[0]} solved", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    return fig
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ref", required=True, help="<ablation json>:<variant> every other is paired with")
     p.add_argument("variants", nargs="+", help="<ablation json>:<variant>")
     p.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    p.add_argument("--plot", type=Path, default=None, help="draw the rows as a bar chart here (.png)")
+    p.add_argument("--title", default="", help="the chart's title")
     args = p.parse_args()
     try:
         rows, table = pair_table(args.ref, args.variants)
@@ -128,6 +164,9 @@ def main() -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(rows, indent=1))
         print(f"wrote {args.out}")
+    if args.plot:
+        plot_pairs(rows, args.plot, args.title)
+        print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":

@@ -109,6 +109,22 @@ def test_variants_of_separate_runs_pair_by_start_state(tmp_path):
         pair_table(ref.rpartition(":")[0] + ":nope", [new])
 
 
+def test_the_pairing_plot_draws_each_variants_success_and_its_paired_counts(tmp_path):
+    """``--plot``: one bar per variant at its success, Wilson interval as error bar, the pairing as its label."""
+    mod = load_script("pair_results")
+    ref = _run(tmp_path, "paper", "bgr_caddy/test", [True, False, False, True])
+    new = _run(tmp_path, "fc4", "bgr_caddy/test", [True, True, True, False])
+    rows, _ = mod.pair_table(ref, [new])
+    fig = mod.plot_pairs(rows, tmp_path / "plots" / "pairs.png")
+    assert (tmp_path / "plots" / "pairs.png").stat().st_size > 0
+    ax = fig.axes[0]
+    widths = sorted((bar.get_y(), bar.get_width()) for bar in ax.patches)  # bottom bar first: the last row
+    assert [w for _, w in widths] == [0.75, 0.5]
+    assert [t.get_text() for t in ax.texts] == ["reference", "2 / 1, p = 1"]
+    ticks = dict(zip(ax.get_yticks(), (t.get_text() for t in ax.get_yticklabels()), strict=True))
+    assert [ticks[y] for y in sorted(ticks, reverse=True)] == ["paper", "fc4"]  # the reference on top
+
+
 def test_early_first_triggers_count_cuts_before_the_env_flags_a_failure(tmp_path):
     """A first trigger before the env's first flagged failure (or with none flagged) counts; one after does not."""
     mod = load_script("pair_results")
