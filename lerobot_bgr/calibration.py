@@ -67,14 +67,28 @@ def rollout_scores(
     return [min_progress_ratio(p, k, n_std, rate, m) for p, m in zip(traces, masks, strict=True)]
 
 
-def first_trigger(probs: Tensor, monitor: dict, *, stride: int = 1, start: int = 0, phase: int = 0) -> int | None:
+def first_trigger(
+    probs: Tensor,
+    monitor: dict,
+    *,
+    stride: int = 1,
+    start: int = 0,
+    phase: int = 0,
+    judged: Tensor | None = None,
+) -> int | None:
     """The first step ``>= start`` at which a :class:`~lerobot_bgr.monitor.ProgressMonitor` (``monitor``: its
     keyword arguments) scoring steps ``phase, phase + stride, ...`` of a recorded rollout ``[T, B]`` triggers;
     None if it never does. Earlier triggers are not acted on (the replay does not cut the rollout there), so
-    ``start`` = a failure's onset gives the delay with which that failure would be caught."""
+    ``start`` = a failure's onset gives the delay with which that failure would be caught. ``judged`` (bool
+    ``[T]``, default all) names the steps a ``--policy.judge`` rule lets the monitor trigger at."""
+    if judged is not None:
+        judged = torch.as_tensor(judged, dtype=torch.bool)
+        if judged.shape != probs.shape[:1]:
+            raise ValueError(f"judged must hold one flag per step ({probs.shape[0]}), got {tuple(judged.shape)}")
     m = ProgressMonitor(**(monitor | {"stride": stride}))
     for t in range(phase, len(probs), stride):
-        if m.update(probs[t][None].double())[0] and t >= start:
+        judge = None if judged is None else judged[t][None]
+        if m.update(probs[t][None].double(), judge=judge)[0] and t >= start:
             return t
     return None
 

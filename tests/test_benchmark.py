@@ -195,6 +195,17 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch,
         assert cal["seeds"] == [200_000, 200_001]  # its own start states, not the evaluation's
         assert 0 < cal["progress_ratio"] <= 1 and ("reason" in cal) == (cal["n_rollouts"] == 0)
         assert f"progress_ratio on {env_type}, calibrated on train" in table
+        # the base-quality gate, on its own held-out start states, before any BGR number
+        (gate,) = results["gate"][env_type].values()
+        (variant,) = {k.split("/")[1] for k in keys if k.startswith(env_type)}
+        g = gate["variants"][variant]
+        assert g["train_episodes"] == 2 and g["test_episodes"] == 2 and gate["passed"] == g["passed"]
+        assert set(g["thresholds"]) == {"min_success", "min_single_attempt", "max_successes_cut",
+                                        "min_failures_caught", "within"}  # fmt: skip
+        assert g["progress_ratio"] == cal["progress_ratio"]  # the monitor as bgr runs it: calibrated
+        assert f"{env_type}: base-quality gate on held-out start states" in table
+        labelled = f"{env_type}/{variant} success (base below the gate" in table
+        assert labelled == (not gate["passed"]) == bool(results["gate_label"][env_type])
     figs = ["success.png", "trigger_times.png"] + (
         ["grasp_points_bgr_caddy_test.png"] if preset == "smoke_franka" else []
     )
@@ -226,7 +237,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     class Evaluating(Exception):
         pass
 
-    def fake_train(policy_type, data, out, n_steps, seed, extra, batch_size=64):
+    def fake_train(policy_type, data, out, n_steps, seed, extra, batch_size=64, **kw):
         trained.append((policy_type, n_steps))
         return out
 
@@ -285,3 +296,43 @@ def test_train_workers_reads_the_last_logged_interval(tmp_path):
     log.write_text("Traceback: no steps\n")
     with pytest.raises(ValueError, match="has no 'updt_s"):
         mod.last_interval(log)
+
+
+@pytest.mark.slow
+def test_a_stopped_training_resumes_from_its_last_checkpoint(tmp_path):
+    """train_policy with save_freq: a run stopped after a checkpoint resumes there (LeRobot's --resume: the
+    optimizer and data order come back) and trains the remaining steps; a finished run is reused; more steps
+    continue it."""
+    import os
+
+    from point_policies import record_point_demos
+    from safetensors.torch import load_file
+
+    from lerobot_policy_bgr.benchmark_presets import PRESETS
+    from lerobot_policy_bgr.benchmark_training import train_policy, trained_step
+
+    record_point_demos(tmp_path / "demos", episodes=4)
+    args = ("diffusion", tmp_path / "demos")
+    kw = {"extra": PRESETS["smoke"].base_args, "batch_size": 8, "num_workers": 0, "save_freq": 2}
+    stopped = tmp_path / "stopped"
+    train_policy(*args, stopped, 4, 0, **kw)
+    # as if killed between its checkpoints at steps 2 and 4: `last` still points at step 2
+    ckpts = stopped / "checkpoints"
+    import shutil
+
+    shutil.rmtree(ckpts / "000004")
+    (ckpts / "last").unlink()
+    os.symlink("000002", ckpts / "last")
+    assert trained_step(stopped) == 2
+    at_2 = load_file(ckpts / "000002" / "pretrained_model" / "model.safetensors")
+    resumed = train_policy(*args, stopped, 4, 0, **kw)
+    log = (tmp_path / "stopped.log").read_text()
+    assert "Resuming data order" in log
+    assert trained_step(stopped) == 4
+    at_4 = load_file(resumed / "model.safetensors")
+    assert at_4.keys() == at_2.keys() and any((at_4[k] != at_2[k]).any() for k in at_2)  # it trained on
+    before = (resumed / "model.safetensors").stat().st_mtime_ns
+    train_policy(*args, stopped, 4, 0, **kw)  # finished: reused, not retrained
+    assert (resumed / "model.safetensors").stat().st_mtime_ns == before
+    train_policy(*args, stopped, 6, 0, **kw)  # asked for more: continues from step 4
+    assert trained_step(stopped) == 6 and (ckpts / "000006").is_dir()

@@ -106,3 +106,30 @@ def test_a_record_stream_that_skips_an_env_is_an_error():
 
     with pytest.raises(ValueError, match="one step record per env"):
         step_records(Short(), 0, 2)
+
+
+def test_gripper_closes_count_the_policys_grasps_not_the_recoverys():
+    from types import SimpleNamespace
+
+    class Gripping(ScriptedPolicy):
+        """Commands a grasp (gripper dim 1) at the listed steps and open elsewhere."""
+
+        action_space = SimpleNamespace(gripper_grasping=lambda a: a[:, 1] >= 0.5)
+
+        def __init__(self, grasp_steps, **kw):
+            super().__init__(**kw)
+            self.grasp_steps = grasp_steps
+
+        def select_action(self, batch):
+            t = self.t
+            action = super().select_action(batch)
+            action[:, 1] = float(t in self.grasp_steps)
+            return action
+
+    # grasps held over steps 2-4 (one close), re-closed at 6 (a second); the trigger at 10 starts a recovery
+    # (steps 10-13) whose close at 12 is the recovery's, then the policy closes again at 16 (a third)
+    policy = Gripping({2, 3, 4, 6, 12, 16}, trigger_at={10}, recovery=3)
+    out = run(policy, fail_at=100, succeed_at=None)
+    assert out.gripper_closes == 3
+    out = run(Gripping(set(), trigger_at=set(), recovery=0), fail_at=100, succeed_at=None)
+    assert out.gripper_closes == 0

@@ -31,12 +31,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ENV_TYPE",
         help="run only these of the preset's tasks (e.g. bgr_fetch); default: all of them",
     )
+    parser.add_argument(
+        "--train-only",
+        action="store_true",
+        help="collect the demos and train the models, then stop (a later run without it reuses them); training "
+        "that was stopped resumes from its last checkpoint where the preset saves them",
+    )
     parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
     parser.add_argument(
         "--calibration-seed",
         type=int,
         default=200_000,
         help="first start-state seed of the base rollouts that calibrate progress_ratio (train variant)",
+    )
+    parser.add_argument(
+        "--gate-seed",
+        type=int,
+        default=400_000,
+        help="first start-state seed of the base rollouts that measure the base-quality gate (train and the "
+        "perturbed variants; held out from the calibration's and the evaluation's)",
     )
     parser.add_argument(
         "--workers",
@@ -105,6 +118,63 @@ def benchmark_calibration(
     return calibration_record(outcomes, traces, monitor, **rule) | {"conformal_refused": record["reason"]}
 
 
+def _gate(
+    env_type: str,
+    variants: tuple[str, ...],
+    models: dict,
+    preset: Preset,
+    first_seed: int,
+    horizon: int,
+    workers: int,
+    ratio: dict,
+    data: Path,
+) -> dict:
+    """Per model seed and perturbed variant: the base-quality gate (:mod:`lerobot_policy_bgr.base_gate`) from
+    bare-base rollouts on held-out start states of ``train`` and of that variant, with the monitor as bgr will run
+    it (the calibrated ``progress_ratio`` in ``ratio``); ``"passed"`` per model seed: every variant's gate."""
+    from lerobot_policy_bgr.base_gate import gate_metrics
+
+    seeds = list(range(first_seed, first_seed + preset.gate_episodes))
+    perturbed = [v for v in variants if v != "train"] or ["train"]
+    rolled = ["train", *[v for v in perturbed if v != "train"]]
+    jobs = [
+        EvalJob(env_type, v, "base", seed, *models[seed], preset, seeds, horizon, {"record_values": True} | ratio[seed])
+        for seed in preset.model_seeds
+        for v in rolled
+    ]
+    done = run_jobs(jobs, workers)
+    demo_length = expert_mean_length(data)
+    out = {}
+    for seed in preset.model_seeds:
+        train_o, (train_t, monitor, train_m) = done[("train", "base", seed, 0)]
+        per = {}
+        for v in perturbed:
+            test_o, (test_t, _, test_m) = done[(v, "base", seed, 0)]
+            per[v] = gate_metrics(
+                train_o, train_t, test_o, test_t, monitor, expert_mean_length=demo_length,
+                train_judged=train_m, test_judged=test_m,
+            )  # fmt: skip
+            g = per[v]
+            log_line(
+                f"{env_type} model {seed} gate ({v}): {'passed' if g['passed'] else 'FAILED'}; success "
+                f"{g['success']:.2f}, single-attempt {g['single_attempt_success']:.2f}, successes cut "
+                f"{_fmt(g['successes_cut'])}, failures caught {_fmt(g['failures_caught'])}"
+                + ("" if g["passed"] else f" ({'; '.join(g['failed'])})")
+            )
+        out[seed] = {"variants": per, "passed": all(g["passed"] for g in per.values())}
+    return out
+
+
+def expert_mean_length(data: Path) -> float:
+    """The mean demo length (frames per episode) of the dataset at ``data``."""
+    info = json.loads((data / "meta" / "info.json").read_text())
+    return info["total_frames"] / info["total_episodes"]
+
+
+def _fmt(x: float | None) -> str:
+    return "–" if x is None else f"{x:.2f}"
+
+
 def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
     """The preset restricted to ``tasks`` (its own order kept); an env type the preset lacks is an error."""
     if not tasks:
@@ -124,7 +194,9 @@ def run(args: argparse.Namespace) -> dict:
         data_root=args.data_root,
         eval_seed=args.eval_seed,
         calibration_seed=args.calibration_seed,
+        gate_seed=args.gate_seed,
         workers=args.workers,
+        train_only=args.train_only,
     )
 
 
@@ -146,7 +218,9 @@ def benchmark(
     data_root: Path | None = None,
     eval_seed: int = 100_000,
     calibration_seed: int = 200_000,
+    gate_seed: int = 400_000,
     workers: int = 1,
+    train_only: bool = False,
 ) -> dict:
     """Demos -> base and value head -> calibration -> the four methods on matched start states, for every task
     of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
@@ -169,11 +243,22 @@ def benchmark(
         horizon = preset.horizon_of(env_type)
         data = collect_demos(preset, env_type, data_root or out / "data")
         models = train_models(preset, env_type, data, out)
+        if train_only:
+            log_line(f"{env_type}: demos and models ready under {out / 'models' / env_type}")
+            continue
         ratio = {seed: {} for seed in preset.model_seeds}
         if preset.calibration_episodes:
             cal = _calibrate(env_type, models, preset, calibration_seed, horizon, workers)
             results.setdefault("calibration", {})[env_type] = cal
             ratio = {seed: {"progress_ratio": c["progress_ratio"]} for seed, c in cal.items()}
+        if preset.gate_episodes:  # before any BGR number: is this a base BGR can help?
+            gate = _gate(env_type, variants, models, preset, gate_seed, horizon, workers, ratio, data)
+            results.setdefault("gate", {})[env_type] = gate
+            below = [seed for seed, g in gate.items() if not g["passed"]]
+            # every BGR number on this task carries the label (results.md and the figures show it)
+            results.setdefault("gate_label", {})[env_type] = (
+                f"base below the gate (model seeds {below})" if below else ""
+            )
         eval_seeds = list(range(eval_seed, eval_seed + preset.episodes))
         jobs = [
             EvalJob(
@@ -210,11 +295,12 @@ def benchmark(
                     f"{key:>16} {method:>11}: success {s['mean']:.2f} ± {s['std']:.2f} "
                     f"({s['n_episodes']} episodes, {s['n_models']} models)"
                 )
-            lengths = json.loads((data / "meta" / "info.json").read_text())
-            results.setdefault("expert_mean_length", {})[env_type] = lengths["total_frames"] / lengths["total_episodes"]
+        results.setdefault("expert_mean_length", {})[env_type] = expert_mean_length(data)
         results["wall_s"] = round(time.time() - t0, 1)
         write_report(results, traces, out)  # after each task: a long run shows (and keeps) what it has so far
         log_line(f"{env_type} done; results so far in {out / 'results.md'}")
+    if train_only:
+        return results
     results["wall_s"] = round(time.time() - t0, 1)
     write_report(results, traces, out)
     log_line(f"wrote {out / 'results.json'}, {out / 'results.md'} and figures in {time.time() - t0:.0f} s")

@@ -40,6 +40,11 @@ class Preset:
     # 0.2: on the kept `quick` SimObjectLift models it cut 11 of 64 good first attempts where ratio 1 cut 30
     # (docs/results.md, "A calibrated monitor")
     calibration_target_rate: float | None = 0.2
+    # lerobot-train --save_freq (None: only at the end); a killed benchmark resumes training from the last one
+    save_freq: int | None = None
+    # base rollouts on held-out train and test start states that measure the base-quality gate before any BGR
+    # number (lerobot_policy_bgr.base_gate); 0: no gate
+    gate_episodes: int = 32
 
     def num_demos(self, env_type: str) -> int:
         return self.demos_by_task.get(env_type, self.demos)
@@ -106,7 +111,15 @@ _PAPER_BASE = (
 )
 _PAPER_VALUE = ("--policy.value_inputs=images",)
 
-_SMOKE = dict(model_seeds=(0,), episodes=2, batch_size=2, calibration_episodes=2)
+
+
+def _chunking(args: tuple[str, ...], *, horizon: int, n_action_steps: int) -> tuple[str, ...]:
+    """``args`` with the diffusion base's chunk length and executed steps replaced."""
+    kept = tuple(a for a in args if not a.startswith(("--policy.horizon=", "--policy.n_action_steps=")))
+    return (f"--policy.horizon={horizon}", f"--policy.n_action_steps={n_action_steps}", *kept)
+
+
+_SMOKE = dict(model_seeds=(0,), episodes=2, batch_size=2, calibration_episodes=2, gate_episodes=2)
 # the Franka comparison: CaddyGrasp train/test and SimObjectLift train/test/adversarial, state-only policies
 _FRANKA = Preset(
     {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("train", "test", "adversarial")},
@@ -182,6 +195,49 @@ PRESETS = {
         value_steps=800,
         model_seeds=(0,),
         episodes=16,
+    ),
+    # a base worth wrapping, sized for the 2-core CPU machine: 500 demos per task, a 20k-step base (about 85 min
+    # of lerobot-train here; it checkpoints every 2000 steps and a rerun resumes it), two model seeds. The base
+    # must pass the base-quality gate (lerobot_policy_bgr.base_gate) before its BGR numbers mean anything; the
+    # benchmark measures the gate first and labels results on a base below it. Differs from `full` in the model
+    # seeds (2, not 3), the episodes (64 held-out start states per method, not 100), resumable training, the
+    # value head's steps (scaled to 500 demos) and the calibration rollouts (64, not 32)
+    "strong": replace(
+        _FRANKA,
+        demos=500,
+        base_steps=20000,
+        value_steps=2000,
+        model_seeds=(0, 1),
+        episodes=64,
+        calibration_episodes=64,
+        gate_episodes=64,
+        save_freq=2000,
+    ),
+    # the same with the paper's chunking (predict 24 actions, execute 16), for the chunking comparison on the same
+    # demos (the gate numbers of both are in benchmarks/results/strong/)
+    "strong_paper_chunks": replace(
+        _FRANKA,
+        demos=500,
+        base_steps=20000,
+        value_steps=2000,
+        model_seeds=(0, 1),
+        episodes=64,
+        calibration_episodes=64,
+        gate_episodes=64,
+        save_freq=2000,
+        base_args=_chunking(_FRANKA_STATE_BASE, horizon=24, n_action_steps=16),
+    ),
+    # the strong preset's plumbing in minutes (a CI test): a few demos, a few steps with a resume, short episodes
+    "smoke_strong": replace(
+        _FRANKA,
+        tasks={"bgr_caddy": ("test",)},
+        demos=4,
+        base_steps=6,
+        value_steps=6,
+        horizon=40,
+        train_batch_size=8,
+        save_freq=3,
+        **_SMOKE,
     ),
     # PointGoals at the paper's scale of trials (3 model seeds x 100 start states)
     "full_point": _POINT,

@@ -45,7 +45,8 @@ def markdown_table(results: dict) -> str:
     for metric, fmt in rows:
         for key, per in results.get(metric, {}).items():
             cells = [fmt.format(per[m]["mean"], per[m]["std"]) if per[m]["mean"] is not None else "–" for m in METHODS]
-            lines.append(f"| {key} {metric.replace('_', ' ')} | " + " | ".join(cells) + " |")
+            label = f" ({lab})" if (lab := below_gate(results, key)) else ""
+            lines.append(f"| {key} {metric.replace('_', ' ')}{label} | " + " | ".join(cells) + " |")
     any_key = next(iter(results["success"]))
     s = results["success"][any_key]["base"]
     lines.append("")
@@ -87,6 +88,12 @@ def markdown_table(results: dict) -> str:
                     cells = [f"{a} {k}/{n}" for a, (k, n) in affordance_outcomes(per_method[m]).items()]
                     lines.append("")
                     lines.append(f"{key}, `{m}` attempts by nearest affordance (successful / all): " + ", ".join(cells))
+    for env_type, per_model in results.get("gate", {}).items():
+        lines.append("")
+        lines.append(f"{env_type}: base-quality gate on held-out start states (lerobot_policy_bgr.base_gate):")
+        for seed, g in per_model.items():
+            for variant, m in g["variants"].items():
+                lines.append(f"- model {seed}, {variant}: " + gate_line(m))
     for env_type, per_model in results.get("calibration", {}).items():
         parts = [
             f"model {seed}: {c['progress_ratio']:.3f}, set by {_n_used(c)} of {c['n_rollouts']} successful base "
@@ -97,6 +104,27 @@ def markdown_table(results: dict) -> str:
         lines.append("")
         lines.append(f"`bgr` / `bgr_no_skew` progress_ratio on {env_type}, calibrated on train: " + "; ".join(parts))
     return "\n".join(lines)
+
+
+def below_gate(results: dict, key: str) -> str:
+    """The label every number of ``key`` (``env_type/variant``) carries when its base failed the gate."""
+    return results.get("gate_label", {}).get(key.split("/", 1)[0], "")
+
+
+def gate_line(m: dict) -> str:
+    """One gate record (:func:`lerobot_policy_bgr.base_gate.gate_metrics`) in a sentence."""
+
+    def f(x, fmt="{:.2f}"):
+        return "–" if x is None else fmt.format(x)
+
+    verdict = "passed" if m["passed"] else "FAILED (" + "; ".join(m["failed"]) + ")"
+    return (
+        f"{verdict}; train success {f(m['success'])} of {m['train_episodes']}, single-attempt "
+        f"{f(m['single_attempt_success'])}, steps to success {f(m['mean_steps_to_success'], '{:.0f}')} "
+        f"(demos {m['expert_mean_length']:.0f}), successes cut {f(m['successes_cut'])} at ratio "
+        f"{m['progress_ratio']:.3f}; failing flagged rollouts caught within {m['thresholds']['within']} steps "
+        f"{f(m['failures_caught'])} of {m['failing_flagged']} (mean delay {f(m['mean_detection_delay'], '{:.1f}')})"
+    )
 
 
 def write_report(results: dict, traces: dict[str, list[dict]], out: Path) -> None:
@@ -116,7 +144,7 @@ def write_report(results: dict, traces: dict[str, list[dict]], out: Path) -> Non
             label=m,
             color=COLORS[m],
         )
-    ax.set_xticks(range(len(keys)), keys)
+    ax.set_xticks(range(len(keys)), [k + ("\n(base below the gate)" if below_gate(results, k) else "") for k in keys])
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success rate")
     ax.set_title(f"preset {results['preset']}: matched start states, mean ± std over model seeds")

@@ -3,6 +3,7 @@ training one policy type on a dataset (reused when its last checkpoint exists), 
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -37,6 +38,15 @@ def trained_checkpoints(out: Path, env_type: str, seed: int) -> tuple[Path, Path
     return pretrained_dir(mdir / "base"), pretrained_dir(mdir / "value")
 
 
+def trained_step(train_dir: Path) -> int | None:
+    """The optimizer step of the last checkpoint of the run in ``train_dir``; None where that checkpoint keeps no
+    training state (e.g. a committed ``pretrained_model`` only: taken as finished) or there is no checkpoint."""
+    step_file = train_dir / "checkpoints" / "last" / "training_state" / "training_step.json"
+    if not step_file.is_file():
+        return None
+    return int(json.loads(step_file.read_text())["step"])
+
+
 def train_policy(
     policy_type: str,
     data: Path,
@@ -46,17 +56,44 @@ def train_policy(
     extra: tuple[str, ...],
     batch_size: int = 64,
     num_workers: int | None = None,
+    save_freq: int | None = None,
 ) -> Path:
-    """``lerobot-train`` one policy on ``data`` into ``out`` (reused when its last checkpoint exists); its log is
-    ``out`` + ``.log``. ``num_workers`` (DataLoader workers) defaults to one where there is a spare core."""
+    """``lerobot-train`` one policy on ``data`` into ``out``; its log is ``out`` + ``.log``. ``num_workers``
+    (DataLoader workers) defaults to one where there is a spare core.
+
+    A finished run (its last checkpoint at ``steps``, or one that keeps no training state) is reused. With
+    ``save_freq`` the run checkpoints every ``save_freq`` steps, and a run that was stopped after one of them
+    resumes from it with LeRobot's ``--resume`` (the optimizer, scheduler and RNG states come back; asking for
+    more ``steps`` than a finished run had continues it). A run that died before its first checkpoint starts
+    again from scratch."""
     ckpt = pretrained_dir(out)
-    if ckpt.is_dir():
-        log_line(f"reusing {ckpt}")
+    done = trained_step(out)
+    if ckpt.is_dir() and (done is None or done >= steps):
+        log_line(f"reusing {ckpt}" + (f" (step {done})" if done is not None else ""))
         return ckpt
-    if out.exists():  # a run that died before its last checkpoint: lerobot-train refuses an existing dir
+    resume = ckpt.is_dir() and (ckpt / "train_config.json").is_file()
+    if out.exists() and not resume:  # lerobot-train refuses an existing dir unless it resumes
         import shutil
 
         shutil.rmtree(out)
+    run_args = [
+        f"--steps={steps}",
+        f"--num_workers={_TRAIN_WORKERS if num_workers is None else num_workers}",
+        f"--log_freq={max(1, min(steps // 5, save_freq or steps))}",
+        f"--save_freq={save_freq or steps}",
+    ]
+    if resume:  # everything else comes from the run's own train_config.json
+        cmd = [
+            sys.executable,
+            "-m",
+            "lerobot.scripts.lerobot_train",
+            f"--config_path={ckpt / 'train_config.json'}",
+            "--resume=true",
+            *run_args,
+        ]
+        log_line(f"lerobot-train {policy_type}: resuming {out} at step {done} of {steps}")
+        _run_train(cmd, policy_type, seed, out, append=True)
+        return ckpt
     cmd = [
         sys.executable,
         "-m",
@@ -67,11 +104,8 @@ def train_policy(
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
         f"--output_dir={out}",
-        f"--steps={steps}",
         f"--batch_size={batch_size}",
-        f"--num_workers={_TRAIN_WORKERS if num_workers is None else num_workers}",
-        f"--log_freq={max(1, steps // 5)}",
-        f"--save_freq={steps}",
+        *run_args,
         "--env_eval_freq=0",
         "--wandb.enable=false",
         f"--seed={seed}",
@@ -79,10 +113,17 @@ def train_policy(
     ]
     if policy_type == "diffusion":
         cmd += ["--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
+    log_line(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out}")
+    _run_train(cmd, policy_type, seed, out, append=False)
+    return ckpt
+
+
+def _run_train(cmd: list[str], policy_type: str, seed: int, out: Path, append: bool) -> None:
+    """Run one ``lerobot-train`` command, its output in ``out`` + ``.log``, echoing its step lines as progress."""
     log_path = out.with_name(out.name + ".log")
-    log_line(f"lerobot-train {policy_type} ({steps} steps, seed {seed}) -> {out} (log: {log_path})")
+    log_line(f"  log: {log_path}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, "w") as log:
+    with open(log_path, "a" if append else "w") as log:
         proc = subprocess.Popen(
             cmd, stdout=log, stderr=subprocess.PIPE, text=True, env=os.environ | {"OMP_NUM_THREADS": "1"}
         )
@@ -93,7 +134,6 @@ def train_policy(
         proc.wait()
     if proc.returncode != 0:
         raise RuntimeError(f"lerobot-train {policy_type} failed; see {log_path}:\n{log_path.read_text()[-4000:]}")
-    return ckpt
 
 
 def collect_demos(preset: Preset, env_type: str, data_root: Path) -> Path:
@@ -125,7 +165,18 @@ def train_models(preset: Preset, env_type: str, data: Path, out: Path) -> dict[i
         mdir = model_dir(out, env_type, seed)
         base_steps, batch = preset.num_base_steps(env_type), preset.train_batch_size
         models[seed] = (
-            train_policy("diffusion", data, mdir / "base", base_steps, seed, preset.base_args, batch),
-            train_policy("bgr_value", data, mdir / "value", preset.value_steps, seed, preset.value_args, batch),
+            train_policy(
+                "diffusion", data, mdir / "base", base_steps, seed, preset.base_args, batch, save_freq=preset.save_freq
+            ),
+            train_policy(
+                "bgr_value",
+                data,
+                mdir / "value",
+                preset.value_steps,
+                seed,
+                preset.value_args,
+                batch,
+                save_freq=preset.save_freq,
+            ),  # fmt: skip
         )
     return models

@@ -50,6 +50,9 @@ class EpisodeOutcome:
     attempt_lag: list[float] = field(default_factory=list)  # its largest command-to-position gap (StepRecord)
     success_point: list[float] | None = None
     start_env_state: list[float] | None = None
+    # how often the policy (not a recovery) commanded the gripper from open to a grasp: 1 on a success is a
+    # single-attempt success (the base-quality gate, lerobot_policy_bgr.base_gate); 0 without a gripper
+    gripper_closes: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -141,6 +144,8 @@ def evaluate(
         seen = 0  # records of this rollout already read
         frames: list[list[dict]] = [[] for _ in range(n)]
         signals: list[list[tuple[bool, float]]] = [[] for _ in range(n)]
+        acts = getattr(policy, "action_space", None)  # a bgr policy's: its gripper dim and grasp threshold
+        closes, grasping_before = np.zeros(n, int), np.zeros(n, bool)
         for _ in range(max_total):
             batch = preprocess_observation(obs)
             batch["task"] = [task] * n
@@ -165,6 +170,11 @@ def evaluate(
                     failure_since[i] = None  # a new attempt starts
                     points[i].append(list(r.position))
             live = ~done
+            grasping = acts.gripper_grasping(torch.as_tensor(action)) if acts is not None else None
+            if grasping is not None:
+                grasping = grasping.numpy()
+                closes += grasping & ~grasping_before & live & ~was_recovery
+                grasping_before = np.where(live, grasping, grasping_before)
             ended, now, failure = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
             for i in np.flatnonzero(live):  # finished envs keep their last observation (the policy is batched)
                 if episode_frames is not None:
@@ -219,6 +229,7 @@ def evaluate(
                     success_point=success_points[i],
                     start_env_state=start_env[i],
                     first_failure_step=first_failure[i],
+                    gripper_closes=int(closes[i]),
                 )
             )
         bar.update(n)
