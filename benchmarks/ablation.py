@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.benchmark_jobs import EvalJob, run_jobs
-from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS
-from lerobot_policy_bgr.benchmark_stats import matched_pairs
-from lerobot_policy_bgr.benchmark_training import log_line, trained_checkpoints
+from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
+from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS
+from lerobot_bgr_tools.benchmark_stats import matched_pairs
+from lerobot_bgr_tools.benchmark_training import log_line, trained_checkpoints
 
 
 def parse_variant(text: str) -> tuple[str, str, dict]:

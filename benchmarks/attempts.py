@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.attempts import (
+from lerobot_bgr_tools.attempts import (
     affordance_outcomes,
     attempt_lengths,
     attempt_outcomes,
     cut_successes,
     failure_kinds,
 )
-from lerobot_policy_bgr.benchmark_presets import METHODS
+from lerobot_bgr_tools.benchmark_presets import METHODS
 
 
 def main() -> None:

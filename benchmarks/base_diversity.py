@@ -23,10 +23,10 @@ from lerobot.envs.utils import preprocess_observation
 from tqdm import tqdm
 
 from lerobot_bgr_envs.caddy_geometry import DEFAULT_BLOCKED, nearest_affordance, to_caddy_frame
-from lerobot_policy_bgr.benchmark_jobs import preset_obs
-from lerobot_policy_bgr.benchmark_presets import PRESETS
-from lerobot_policy_bgr.benchmark_training import trained_checkpoints
-from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+from lerobot_bgr_tools.benchmark_jobs import preset_obs
+from lerobot_bgr_tools.benchmark_presets import PRESETS
+from lerobot_bgr_tools.benchmark_training import trained_checkpoints
+from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
 
 
 def first_grasp_affordance(policy, pre, post, env, start_state: int, max_steps: int) -> str | None:

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import torch
 
-from lerobot_policy_bgr.benchmark_jobs import preset_obs
-from lerobot_policy_bgr.benchmark_presets import PRESETS
-from lerobot_policy_bgr.benchmark_training import train_policy
-from lerobot_policy_bgr.evaluate import evaluate
-from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+from lerobot_bgr_tools.benchmark_jobs import preset_obs
+from lerobot_bgr_tools.benchmark_presets import PRESETS
+from lerobot_bgr_tools.benchmark_training import train_policy
+from lerobot_bgr_tools.evaluate import evaluate
+from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
 
 
 def _merge(preset_args: tuple[str, ...], overrides: list[str]) -> tuple[str, ...]:

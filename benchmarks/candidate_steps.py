@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from lerobot_bgr import skew_select_batched
-from lerobot_policy_bgr.benchmark_presets import TASKS
-from lerobot_policy_bgr.factory import make_bgr_policy
+from lerobot_bgr_tools.benchmark_presets import TASKS
+from lerobot_bgr_tools.factory import make_bgr_policy
 
 
 def histories(dataset_root: Path, frames: int, seed: int) -> list[list[dict]]:

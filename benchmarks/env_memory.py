@@ -25,7 +25,7 @@ def rss_mb() -> int:
 def measure(env_type: str, variant: str, n: int, robosuite_defaults: bool) -> dict:
     """In this process: resident MB at start, after ``n`` envs, after a reset each, after one frame."""
     from lerobot_bgr_envs import robosuite_task
-    from lerobot_policy_bgr.factory import make_env_fn
+    from lerobot_bgr_tools.factory import make_env_fn
 
     if robosuite_defaults:
         robosuite_task.ARENA_MEMORY = None

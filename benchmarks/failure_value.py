@@ -33,9 +33,9 @@ import torch
 
 from lerobot_bgr.calibration import first_trigger
 from lerobot_bgr.progress import bin_centers
-from lerobot_policy_bgr.benchmark_presets import TASKS
-from lerobot_policy_bgr.benchmark_stats import sign_test
-from lerobot_policy_bgr.rollouts import load_rollouts, rollout_traces
+from lerobot_bgr_tools.benchmark_presets import TASKS
+from lerobot_bgr_tools.benchmark_stats import sign_test
+from lerobot_bgr_tools.rollouts import load_rollouts, rollout_traces
 
 
 def score(train: tuple[list, dict], test: tuple[list, dict], monitor: dict) -> dict:

@@ -39,7 +39,7 @@ import torch
 from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.progress import upper_bound_unchecked
 from lerobot_bgr.step_loop import attempt_signals
-from lerobot_policy_bgr.rollouts import episode_arrays, load_rollouts, rollout_traces
+from lerobot_bgr_tools.rollouts import episode_arrays, load_rollouts, rollout_traces
 
 
 def attempt(actions: np.ndarray, states: np.ndarray, args) -> tuple[np.ndarray, np.ndarray]:

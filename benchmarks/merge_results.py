@@ -12,7 +12,7 @@ import json
 import shutil
 from pathlib import Path
 
-from lerobot_policy_bgr.benchmark_report import write_report
+from lerobot_bgr_tools.benchmark_report import write_report
 
 PER_KEY = ("success", "time_to_success", "time_to_success_with_recovery", "recoveries", "detection_delay",
            "unflagged_triggers", "episodes")  # fmt: skip

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.attempts import mean_attempt_gap
-from lerobot_policy_bgr.benchmark_jobs import EvalJob, run_jobs
-from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS
-from lerobot_policy_bgr.benchmark_stats import matched_pairs, wilson
-from lerobot_policy_bgr.benchmark_training import log_line, trained_checkpoints
+from lerobot_bgr_tools.attempts import mean_attempt_gap
+from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
+from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS
+from lerobot_bgr_tools.benchmark_stats import matched_pairs, wilson
+from lerobot_bgr_tools.benchmark_training import log_line, trained_checkpoints
 
 
 def main() -> None:
@@ -123,7 +123,7 @@ def plot_success(report: dict, n: dict[str, int], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lerobot_policy_bgr.benchmark_report import COLORS
+    from lerobot_bgr_tools.benchmark_report import COLORS
 
     methods = list(report["success"])
     fig, ax = plt.subplots(figsize=(1.5 + 1.3 * len(methods), 3.4))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_policy_bgr.benchmark_stats import matched_pairs, sign_test, wilson
+from lerobot_bgr_tools.benchmark_stats import matched_pairs, sign_test, wilson
 
 
 def early_first_trigger(episode: dict) -> bool:

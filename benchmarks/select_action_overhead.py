@@ -39,8 +39,8 @@ import torch
 
 from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
-from lerobot_policy_bgr.factory import make_bgr_policy
-from lerobot_policy_bgr.small_models import make_checkpoint, state_value_config, tiny_diffusion_config
+from lerobot_bgr_tools.factory import make_bgr_policy
+from lerobot_bgr_tools.small_models import make_checkpoint, state_value_config, tiny_diffusion_config
 
 BUDGET_MS = 50.0  # one step of 20 Hz control
 

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from lerobot_bgr.skew import SKEW_POINTS
 from lerobot_bgr.synthetic import PointWorld, run_episode
-from lerobot_policy_bgr.benchmark_stats import sign_test, wilson
+from lerobot_bgr_tools.benchmark_stats import sign_test, wilson
 
 
 def main() -> None:

@@ -20,8 +20,8 @@ import re
 import time
 from pathlib import Path
 
-from lerobot_policy_bgr.benchmark_presets import PRESETS
-from lerobot_policy_bgr.benchmark_training import train_policy
+from lerobot_bgr_tools.benchmark_presets import PRESETS
+from lerobot_bgr_tools.benchmark_training import train_policy
 
 _TIMES = re.compile(r"updt_s:([0-9.]+) data_s:([0-9.]+)")
 

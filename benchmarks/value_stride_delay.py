@@ -28,9 +28,9 @@ import numpy as np
 import torch
 
 from lerobot_bgr.calibration import first_trigger
-from lerobot_policy_bgr.benchmark_presets import TASKS
-from lerobot_policy_bgr.evaluate import evaluate
-from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+from lerobot_bgr_tools.benchmark_presets import TASKS
+from lerobot_bgr_tools.evaluate import evaluate
+from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
 
 
 def record(args) -> tuple[dict, dict]:

@@ -7,7 +7,7 @@ A thin wrapper over ``lerobot-bgr benchmark --preset quick --output OUT`` (see i
 
 import sys
 
-from lerobot_bgr.cli import main
+from lerobot_bgr_tools.cli import main
 
 if __name__ == "__main__":
     out = sys.argv[1] if len(sys.argv) > 1 else "outputs/benchmark_quick"

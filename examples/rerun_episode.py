@@ -21,10 +21,10 @@ import rerun as rr
 import torch
 from lerobot.envs.utils import preprocess_observation
 
-from lerobot_policy_bgr.benchmark_jobs import preset_obs
-from lerobot_policy_bgr.benchmark_presets import PRESETS
-from lerobot_policy_bgr.benchmark_training import trained_checkpoints
-from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+from lerobot_bgr_tools.benchmark_jobs import preset_obs
+from lerobot_bgr_tools.benchmark_presets import PRESETS
+from lerobot_bgr_tools.benchmark_training import trained_checkpoints
+from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
 
 
 def episode(policy, pre, post, env, seed: int, horizon: int, frame_every: int) -> tuple[bool, int]:

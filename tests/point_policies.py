@@ -8,8 +8,8 @@ from lerobot.datasets import LeRobotDataset
 
 from lerobot_bgr_envs.point import BGR_GEOMETRY, PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
-from lerobot_policy_bgr import small_models
-from lerobot_policy_bgr.small_models import tiny_diffusion_config
+from lerobot_bgr_tools import small_models
+from lerobot_bgr_tools.small_models import tiny_diffusion_config
 
 REPO = "local/point"
 point_value_config = small_models.state_value_config
@@ -32,7 +32,7 @@ def record_point_demos(root: Path, episodes: int = 120, seed: int = 0) -> LeRobo
 def make_checkpoint(
     cfg, root: Path, out: Path, steps: int = 0, batch_size: int = 64, lr: float = 1e-3, seed: int = 0, repo: str = REPO
 ) -> Path:
-    """:func:`lerobot_policy_bgr.small_models.make_checkpoint` on the point demos by default."""
+    """:func:`lerobot_bgr_tools.small_models.make_checkpoint` on the point demos by default."""
     return small_models.make_checkpoint(cfg, root, out, repo, steps=steps, batch_size=batch_size, lr=lr, seed=seed)
 
 

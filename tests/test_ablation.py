@@ -51,13 +51,13 @@ def test_the_calibrated_ratio_comes_from_a_benchmark_or_a_calibrate_record():
 
 @pytest.mark.slow
 def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
-    from lerobot_policy_bgr.benchmark_presets import PRESETS
-    from lerobot_policy_bgr.benchmark_training import collect_demos, train_models
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.benchmark_training import collect_demos, train_models
 
     bench = tmp_path / "bench"  # a benchmark's models/ layout, without its evaluation
     train_models(PRESETS["smoke"], "bgr_point", collect_demos(PRESETS["smoke"], "bgr_point", bench / "data"), bench)
     out = tmp_path / "ablation.json"
-    from lerobot_policy_bgr.benchmark_training import trained_checkpoints
+    from lerobot_bgr_tools.benchmark_training import trained_checkpoints
 
     value = trained_checkpoints(bench, "bgr_point", 0)[1]  # the same head named as another variant's value head
     cmd = [sys.executable, str(ROOT / "benchmarks" / "ablation.py"), "--bench", str(bench), "--preset", "smoke",

@@ -7,7 +7,7 @@ import pytest
 from conftest import gaussian_bins
 
 from lerobot_bgr.calibration import first_trigger
-from lerobot_policy_bgr.base_gate import GATE, gate_label, gate_metrics
+from lerobot_bgr_tools.base_gate import GATE, gate_label, gate_metrics
 
 T = 100  # expert length: progress 1/T per step
 MONITOR = {"k": 20, "n_std": 2.0, "expected_progress_per_step": 1 / T, "progress_ratio": 1.0, "num_bins": 50}
@@ -70,7 +70,7 @@ def test_a_competent_base_passes_and_a_late_catch_does_not_count():
     assert g["passed"] and g["failed"] == [] and gate_label(g) == ""
     assert g["failures_caught"] == 1.0 and g["successes_cut"] == 0.0
     # the same catches, but the gate asks for them sooner than the monitor can (k = 20 steps of stall)
-    from lerobot_policy_bgr.base_gate import GateThresholds
+    from lerobot_bgr_tools.base_gate import GateThresholds
 
     strict = gate_metrics(*args, expert_mean_length=T, thresholds=GateThresholds(within=5))
     assert strict["failures_caught"] == 0.0 and not strict["passed"]

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lerobot_policy_bgr.attempts import (
+from lerobot_bgr_tools.attempts import (
     affordance_outcomes,
     attempt_gaps,
     attempt_lengths,
@@ -14,9 +14,9 @@ from lerobot_policy_bgr.attempts import (
     cut_successes,
     mean_attempt_gap,
 )
-from lerobot_policy_bgr.benchmark import METHODS
-from lerobot_policy_bgr.benchmark_stats import matched_pairs, sign_test, wilson
-from lerobot_policy_bgr.evaluate import EpisodeOutcome, summarize
+from lerobot_bgr_tools.benchmark import METHODS
+from lerobot_bgr_tools.benchmark_stats import matched_pairs, sign_test, wilson
+from lerobot_bgr_tools.evaluate import EpisodeOutcome, summarize
 
 
 def test_summary_is_over_model_seeds_and_counts_failures_as_horizon():
@@ -32,8 +32,8 @@ def test_summary_is_over_model_seeds_and_counts_failures_as_horizon():
 def test_every_preset_names_variants_its_envs_accept():
     """Each preset's (env type, variant) pairs build an EnvConfig (a misspelt variant fails here, not an hour into
     a run), and the Franka presets evaluate every variant of the paper's comparison (Section 5.3)."""
-    from lerobot_policy_bgr.benchmark_presets import PRESETS, TASKS
-    from lerobot_policy_bgr.factory import env_config
+    from lerobot_bgr_tools.benchmark_presets import PRESETS, TASKS
+    from lerobot_bgr_tools.factory import env_config
 
     for name, preset in PRESETS.items():
         for env_type, variants in preset.tasks.items():
@@ -42,7 +42,7 @@ def test_every_preset_names_variants_its_envs_accept():
                 assert env_config(env_type, variant).task == variant
     with pytest.raises(ValueError):
         env_config("bgr_caddy", "adversarial")
-    for name in ("quick", "full", "paper"):
+    for name in ("quick", "full", "paper", "strong", "strong_paper_chunks"):
         assert PRESETS[name].tasks == {
             "bgr_caddy": ("train", "test"),
             "bgr_objectlift": ("train", "test", "adversarial"),
@@ -50,8 +50,8 @@ def test_every_preset_names_variants_its_envs_accept():
 
 
 def test_tasks_flag_runs_part_of_a_preset_and_names_a_task_it_lacks():
-    from lerobot_policy_bgr.benchmark import select_tasks
-    from lerobot_policy_bgr.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.benchmark import select_tasks
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
 
     peers = PRESETS["quick_peers"]
     assert select_tasks(peers, ["bgr_fetch"]).tasks == {"bgr_fetch": ("train", "test")}
@@ -161,15 +161,17 @@ def test_affordance_outcomes_assign_attempts_in_the_caddys_frame():
         pytest.param("smoke", ["bgr_point/test"], marks=pytest.mark.full),
         # one task of each multi-task preset in CI (each task costs minutes on 2 cores): CaddyGrasp (its grasp
         # point figure) and Fetch; SimObjectLift and SO-101 go end to end in test_franka_pipeline / test_peer_envs
-        ("smoke_franka", ["bgr_caddy/test"]),
+        # the strong preset's plumbing (checkpoints every few steps) on CaddyGrasp; smoke_franka's own code paths
+        # are the same but for the checkpoints (its SimObjectLift half: test_franka_pipeline)
+        ("smoke_strong", ["bgr_caddy/test"]),
         ("smoke_peers", ["bgr_fetch/test"]),
     ],
 )
 def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch, preset, keys):
     from dataclasses import replace
 
-    from lerobot_bgr.cli import main
-    from lerobot_policy_bgr.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.cli import main
 
     full = PRESETS[preset]
     tasks = {k.split("/")[0]: (k.split("/")[1],) for k in keys}
@@ -207,10 +209,16 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch,
         labelled = f"{env_type}/{variant} success (base below the gate" in table
         assert labelled == (not gate["passed"]) == bool(results["gate_label"][env_type])
     figs = ["success.png", "trigger_times.png"] + (
-        ["grasp_points_bgr_caddy_test.png"] if preset == "smoke_franka" else []
+        ["grasp_points_bgr_caddy_test.png"] if preset == "smoke_strong" else []
     )
     for fig in figs:
         assert (tmp_path / fig).stat().st_size > 5_000
+    if PRESETS[preset].save_freq:  # checkpoints along the way, so that a stopped run resumes
+        from lerobot_bgr_tools.benchmark_training import model_dir, trained_step
+
+        for part in ("base", "value"):
+            run = model_dir(tmp_path, "bgr_caddy", 0) / part
+            assert (run / "checkpoints" / "000003").is_dir() and trained_step(run) == 6
     if preset == "smoke":
         # the same run (demos and models reused) evaluated in one process: parallel workers change nothing
         assert main(["benchmark", "--preset", preset, "--output", str(tmp_path), "--workers", "1"]) == 0
@@ -221,9 +229,9 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch,
 def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     from dataclasses import replace
 
-    import lerobot_bgr_envs.collect
-    from lerobot_policy_bgr import benchmark, benchmark_training
-    from lerobot_policy_bgr.benchmark_presets import PRESETS
+    import lerobot_bgr_tools.collect
+    from lerobot_bgr_tools import benchmark, benchmark_training
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
 
     preset = replace(
         PRESETS["smoke_franka"],
@@ -244,7 +252,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     def fake_run_jobs(jobs, workers):
         raise Evaluating
 
-    monkeypatch.setattr(lerobot_bgr_envs.collect, "collect", lambda request: None)
+    monkeypatch.setattr(lerobot_bgr_tools.collect, "collect", lambda request: None)
     monkeypatch.setattr(benchmark_training, "train_policy", fake_train)
     monkeypatch.setattr(benchmark, "run_jobs", fake_run_jobs)
     with pytest.raises(Evaluating):
@@ -308,8 +316,8 @@ def test_a_stopped_training_resumes_from_its_last_checkpoint(tmp_path):
     from point_policies import record_point_demos
     from safetensors.torch import load_file
 
-    from lerobot_policy_bgr.benchmark_presets import PRESETS
-    from lerobot_policy_bgr.benchmark_training import train_policy, trained_step
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.benchmark_training import train_policy, trained_step
 
     record_point_demos(tmp_path / "demos", episodes=4)
     args = ("diffusion", tmp_path / "demos")

@@ -3,7 +3,6 @@
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,10 +21,9 @@ from point_policies import (
     tiny_diffusion_config,
 )
 
-from lerobot_bgr.recovery import RetractRecovery
 from lerobot_bgr_envs.point import PointGoalsEnv
+from lerobot_bgr_tools.evaluate import evaluate
 from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
-from lerobot_policy_bgr.evaluate import evaluate
 
 CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1"}
 
@@ -166,7 +164,7 @@ def test_finished_episodes_are_neither_stepped_nor_reset(ckpts):
 
 def test_calibrate_cli_writes_the_ratio_it_prints(ckpts, tmp_path, capsys):
 
-    from lerobot_policy_bgr import calibrate
+    from lerobot_bgr_tools import calibrate
 
     out = tmp_path / "cal.json"
     record = calibrate.calibrate(str(ckpts[0]), str(ckpts[1]), "bgr_point", out, episodes=3, seed=5, horizon=10,
@@ -183,8 +181,8 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
     records on the same start states, and the record's scores are those traces' (successes from outcomes.json)."""
     from lerobot_bgr.calibration import min_progress_ratio
     from lerobot_bgr.step_loop import attempt_signals
-    from lerobot_policy_bgr import calibrate, rollouts
-    from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+    from lerobot_bgr_tools import calibrate, rollouts
+    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
 
     base, value = map(str, ckpts)
     folder = tmp_path / "rollouts"
@@ -229,7 +227,7 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
 def test_calibrating_for_a_judge_rule_the_robot_cannot_run_is_refused_before_any_rollout(ckpts, tmp_path, flags,
                                                                                         match):  # fmt: skip
     """``calibrate --judge``: the rule is checked as lerobot-eval checks it (the point task has no gripper)."""
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     argv = ["calibrate", "--base", str(ckpts[0]), "--value", str(ckpts[1]), "--env", "bgr_point",
             "--out", str(tmp_path / "c.json"), "--episodes", "2", *flags]  # fmt: skip
@@ -268,7 +266,7 @@ def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
 
 
 def test_bundle_two_checkpoints_into_one_bgr_checkpoint(ckpts, tmp_path):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     base, value = ckpts
     cal = tmp_path / "cal.json"
@@ -463,14 +461,6 @@ def test_lerobot_eval_with_type_and_with_saved_path(ckpts, tmp_path):
         [f"--policy.path={tmp_path / 'saved'}", "--policy.mode=interval", "--policy.interval_steps=30"],
         tmp_path / "by_path",
     )
-    # a checkpoint whose config.json was written by version 1 (flat geometry) still evaluates
-    v1 = tmp_path / "saved_v1"
-    shutil.copytree(tmp_path / "saved", v1)
-    shutil.copy(Path(__file__).parent / "fixtures" / "bgr_v1_point_config.json", v1 / "config.json")
-    _eval([f"--policy.path={v1}", "--policy.interval_steps=10"], tmp_path / "by_v1_path")
-    loaded = BGRPolicy.from_pretrained(v1)
-    assert loaded.config.mode == "bgr_no_skew" and loaded.config.recovery.mode == "open_loop"
-    assert isinstance(loaded.make_controller(1).recovery, RetractRecovery)
 
 
 def test_value_head_records_the_demos_mean_start_as_home(demos, ckpts):
@@ -564,3 +554,14 @@ def test_bgr_beats_base_on_blocked_goals_with_matched_seeds(tmp_path):
     # skew: after a failure, the executed chunks head away from the remembered failure point
     skewed = [r for r in records if r.chosen_candidate >= 0 and r.num_avoid > 0 and np.isfinite(r.min_distance)]
     assert skewed and np.median([r.min_distance for r in skewed]) > 0.05
+
+
+def test_a_saved_open_loop_recovery_comes_back_as_the_retract_plan(ckpts, tmp_path):
+    """recovery.mode=open_loop (the fixed retract plan, absolute end-effector actions) survives a save and load."""
+    from lerobot_bgr.recovery import RetractRecovery
+
+    policy, _, _ = make_bgr(*ckpts, mode="bgr_no_skew", recovery={"mode": "open_loop"})
+    policy.save_pretrained(tmp_path / "saved")
+    loaded = BGRPolicy.from_pretrained(tmp_path / "saved")
+    assert loaded.config.recovery.mode == "open_loop" and loaded.config.config_version == 2
+    assert isinstance(loaded.make_controller(1).recovery, RetractRecovery)

@@ -154,8 +154,8 @@ def test_all_successes_lost_progress_is_an_error():
 
 
 def test_calibration_record_uses_successes_only_and_explains_a_fallback():
-    from lerobot_policy_bgr.calibrate import calibration_record
-    from lerobot_policy_bgr.evaluate import EpisodeOutcome
+    from lerobot_bgr_tools.calibrate import calibration_record
+    from lerobot_bgr_tools.evaluate import EpisodeOutcome
 
     slow, stuck = rollout([0.6] * 150), rollout([0.6] * 30 + [0.0] * 100)
     outcomes = [
@@ -177,8 +177,8 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
 
 
 def test_benchmark_calibration_falls_back_to_the_quantile_rule_and_says_why():
-    from lerobot_policy_bgr.benchmark import benchmark_calibration
-    from lerobot_policy_bgr.evaluate import EpisodeOutcome
+    from lerobot_bgr_tools.benchmark import benchmark_calibration
+    from lerobot_bgr_tools.evaluate import EpisodeOutcome
 
     fast, slow = rollout([0.8] * 100), rollout([0.5] * 150)
     outcomes = [EpisodeOutcome(seed=s, success=True, steps=150, policy_steps=150, recoveries=0) for s in range(9)]
@@ -299,7 +299,7 @@ def test_monitor_replay_calibrates_on_half_the_successes_and_measures_on_the_oth
 def test_calibrate_with_rollouts_refuses_the_flags_the_recording_fixed(flag, tmp_path):
     """``lerobot-bgr calibrate --rollouts``: --episodes/--seed/--horizon are refused, even at their default value,
     before any checkpoint is read."""
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     argv = ["calibrate", "--base", "b", "--value", "v", "--env", "bgr_point", "--out", str(tmp_path / "c.json")]
     with pytest.raises(SystemExit, match=f"--rollouts uses the recording's own episodes: drop {flag[0]}"):
@@ -311,7 +311,7 @@ def test_calibration_record_under_a_judge_rule_scores_only_the_judged_steps():
     rule that leaves post-grasp steps alone its score comes from the approach, and the ratio rises."""
     from types import SimpleNamespace
 
-    from lerobot_policy_bgr.calibrate import calibration_record
+    from lerobot_bgr_tools.calibrate import calibration_record
 
     regrasp = rollout([1.0] * 40 + [0.05] * 20 + [1.0] * 30)  # pauses from step 40
     steady = rollout([0.9] * 90)

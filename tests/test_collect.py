@@ -20,7 +20,7 @@ def collect_cmd(root: Path, episodes: int, workers: int = 2, *extra: str) -> lis
     return [
         sys.executable,
         "-m",
-        "lerobot_bgr.cli",
+        "lerobot_bgr_tools.cli",
         "collect",
         "--env",
         "bgr_point",
@@ -210,7 +210,7 @@ def test_a_read_only_root_is_refused_before_the_first_episode(tmp_path, monkeypa
     """What a read-only mount does to file creation (as root, permission bits alone cannot make one here)."""
     import tempfile
 
-    from lerobot_bgr import cli
+    from lerobot_bgr_tools import cli
 
     real_mkstemp = tempfile.mkstemp
     readonly = tmp_path / "mnt"
@@ -223,7 +223,7 @@ def test_a_read_only_root_is_refused_before_the_first_episode(tmp_path, monkeypa
 
     monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
     started = []
-    import lerobot_bgr_envs.collect as collect
+    import lerobot_bgr_tools.collect as collect
 
     monkeypatch.setattr(collect, "spawn_pool", lambda *a, **k: started.append(1))
     for root in (readonly, readonly / "new" / "demos"):

@@ -9,8 +9,8 @@ import torch
 from point_policies import make_bgr, untrained_checkpoints
 
 from lerobot_bgr_envs.point import PointGoalsEnv
+from lerobot_bgr_tools.evaluate import evaluate
 from lerobot_policy_bgr.bgr.sampling import NoiseStreams
-from lerobot_policy_bgr.evaluate import evaluate
 
 SEEDS = [3, 0, 7, 1]
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from lerobot_bgr.telemetry import StepRecord
-from lerobot_policy_bgr.evaluate import evaluate, step_records
+from lerobot_bgr_tools.evaluate import evaluate, step_records
 
 
 class LineEnv(gym.Env):

@@ -178,7 +178,7 @@ def test_lerobot_train_learns_from_failures_and_the_checkpoint_reloads(dataset, 
 
 @pytest.mark.slow
 def test_record_rollouts_keeps_failures_and_merges_with_the_demos(tmp_path):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     demos = tmp_path / "demos"
     record_point_demos(demos, episodes=6)

@@ -133,7 +133,7 @@ def test_lerobot_bgr_check_names_what_lerobots_own_parser_does_not(copy, tmp_pat
     """``lerobot-eval --policy.path`` parses config.json before it builds any plugin policy (LeRobot's error names
     no file): ``lerobot-bgr check`` names it, and so does the plugin at import; check passes the intact checkpoint
     and its sub-checkpoints."""
-    check = [sys.executable, "-m", "lerobot_bgr.cli", "check"]
+    check = [sys.executable, "-m", "lerobot_bgr_tools.cli", "check"]
     ok = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
     assert ok.returncode == 0 and "a bgr checkpoint" in ok.stdout, ok.stderr[-2000:]
     ok = subprocess.run([*check, str(copy / "value")], capture_output=True, text=True, timeout=300, env=CLI_ENV)

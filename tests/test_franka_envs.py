@@ -38,8 +38,8 @@ def test_gymnasium_env_checker(cls):
 def test_every_table_gives_a_task_the_same_horizon():
     """The paper's horizons (CaddyGrasp 600, SimObjectLift 400) agree in the gym registry, the LeRobot EnvConfig
     (what lerobot-eval truncates at) and the benchmark's task table."""
-    from lerobot_policy_bgr.benchmark_presets import TASKS
-    from lerobot_policy_bgr.factory import env_config
+    from lerobot_bgr_tools.benchmark_presets import TASKS
+    from lerobot_bgr_tools.factory import env_config
 
     assert gym.spec(CADDY_ID).max_episode_steps == 600 and gym.spec(OBJECTLIFT_ID).max_episode_steps == 400
     for env_type, cfg_id in (("bgr_caddy", CADDY_ID), ("bgr_objectlift", OBJECTLIFT_ID)):

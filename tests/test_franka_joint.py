@@ -47,14 +47,14 @@ def test_bgr_on_joint_positions_collect_train_eval(tmp_path):
     from lerobot.envs.utils import env_to_policy_features
 
     from lerobot_bgr_envs.configs import BGRObjectLiftEnv
+    from lerobot_bgr_tools.evaluate import evaluate
     from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
     from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
-    from lerobot_policy_bgr.evaluate import evaluate
 
     torch.set_num_threads(1)
     root, repo = tmp_path / "demos", "local/objectlift_joint"
-    cmd = [sys.executable, "-m", "lerobot_bgr.cli", "collect", "--env", "bgr_objectlift", "--control", "joint",
+    cmd = [sys.executable, "-m", "lerobot_bgr_tools.cli", "collect", "--env", "bgr_objectlift", "--control", "joint",
            "--episodes", "16", "--root", str(root), "--repo-id", repo, "--workers", "2"]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-3000:]

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from lerobot_bgr_envs.caddy import CaddyGraspEnv
 from lerobot_bgr_envs.experts import CaddyExpert
 from lerobot_bgr_envs.objects import candidate_pool
-from lerobot_bgr_envs.teleop import DeviceTeleop, record_teleop
+from lerobot_bgr_tools.teleop import DeviceTeleop, record_teleop
 
 CLI_ENV = os.environ | {"OMP_NUM_THREADS": "1"}
 ENV_STATE = {"bgr_caddy": 5, "bgr_objectlift": 10}
@@ -91,7 +91,7 @@ def test_collect_train_eval_on_franka_env(env_type, tmp_path):
     root = tmp_path / "demos"
     run(
         [
-            "lerobot_bgr.cli",
+            "lerobot_bgr_tools.cli",
             "collect",
             "--env",
             env_type,
@@ -155,7 +155,7 @@ def test_collect_train_eval_on_franka_env(env_type, tmp_path):
         # the paper's adversarial selection with this (barely trained) base: every pool object tried, the least
         # successful kept, then evaluated through lerobot-eval's --env.objects
         sel = tmp_path / "adversarial.json"
-        run(["lerobot_bgr.cli", "select-adversarial", "--base", str(ckpt), "--out", str(sel), "--pool", "3",
+        run(["lerobot_bgr_tools.cli", "select-adversarial", "--base", str(ckpt), "--out", str(sel), "--pool", "3",
              "--n", "2", "--episodes", "2", "--horizon", "6"])  # fmt: skip
         selection = json.loads(sel.read_text())
         assert set(selection["success"]) == {o.id for o in candidate_pool(3)}

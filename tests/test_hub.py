@@ -28,7 +28,7 @@ def _free_port() -> int:
 
 @pytest.mark.slow
 def test_pushed_dataset_and_bgr_checkpoint_pull_back_by_hub_id(tmp_path, monkeypatch):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     torch.set_num_threads(1)
     recorder = PushRecorder(tmp_path / "staging", monkeypatch)
@@ -67,7 +67,7 @@ def test_pushed_dataset_and_bgr_checkpoint_pull_back_by_hub_id(tmp_path, monkeyp
             assert res.returncode == 0, res.stderr[-4000:]
             return res
 
-        res = cli(sys.executable, "-m", "lerobot_bgr.cli", "check", MODEL)
+        res = cli(sys.executable, "-m", "lerobot_bgr_tools.cli", "check", MODEL)
         assert "a bgr checkpoint" in res.stdout
         out = tmp_path / "eval"
         cli(sys.executable, "-m", "lerobot.scripts.lerobot_eval", f"--policy.path={MODEL}", "--env.type=bgr_point",

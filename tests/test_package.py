@@ -45,15 +45,16 @@ def test_folders_are_not_import_names(tmp_path):
 
 
 REPO = Path(__file__).resolve().parents[1]
-FIRST_PARTY = ("lerobot_bgr", "lerobot_policy_bgr", "lerobot_bgr_envs")
-SOURCES = [
-    p for d in ("lerobot_bgr", "policies", "envs", "benchmarks", "examples", "tests") for p in (REPO / d).rglob("*.py")
-]
+FIRST_PARTY = ("lerobot_bgr", "lerobot_policy_bgr", "lerobot_bgr_envs", "lerobot_bgr_tools")
+PACKAGE_DIRS = ("lerobot_bgr", "policies", "envs", "tools")
+SOURCES = [p for d in (*PACKAGE_DIRS, "benchmarks", "examples", "tests") for p in (REPO / d).rglob("*.py")]
+# the layers, bottom up: a module may import from its own layer and the ones below, never from one above
+LAYERS = ("lerobot_bgr", "lerobot_bgr_envs", "lerobot_policy_bgr", "lerobot_bgr_tools")
 
 
 def _module_name(path: Path) -> str:
     rel = path.relative_to(REPO).with_suffix("")
-    parts = rel.parts[1:] if rel.parts[0] in ("policies", "envs") else rel.parts
+    parts = rel.parts[1:] if rel.parts[0] in ("policies", "envs", "tools") else rel.parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -82,7 +83,7 @@ def test_first_party_modules_import_each_other_without_cycles():
     """Module-level imports only (an import inside a function runs later, by design)."""
     graph: dict[str, set[str]] = {}
     for p in SOURCES:
-        if p.parts[len(REPO.parts)] in ("lerobot_bgr", "policies", "envs"):
+        if p.parts[len(REPO.parts)] in PACKAGE_DIRS:
             graph[_module_name(p)] = {m for m, _ in _imports(p, top_level_only=True)}
     graph = {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
     done: set[str] = set()
@@ -103,6 +104,23 @@ def test_first_party_modules_import_each_other_without_cycles():
     assert len(graph) > 40  # it saw the code
 
 
+def test_no_module_imports_from_a_layer_above_its_own():
+    """core -> envs -> policies -> tools, every import counted (also those inside functions): the method never
+    reaches up to the tasks, the tasks never to the policy types, and only the tools use everything."""
+    up = []
+    seen = set()
+    for p in SOURCES:
+        if p.parts[len(REPO.parts)] not in PACKAGE_DIRS:
+            continue
+        own = LAYERS.index(_module_name(p).split(".")[0])
+        seen.add(own)
+        for mod, _ in _imports(p, top_level_only=False):
+            if LAYERS.index(mod.split(".")[0]) > own:
+                up.append(f"{p.relative_to(REPO)} imports {mod}")
+    assert not up, up
+    assert seen == set(range(len(LAYERS)))  # it saw every layer
+
+
 def test_nothing_imports_from_tests_or_edits_sys_path():
     offenders = [str(p.relative_to(REPO)) for p in SOURCES if p.parts[len(REPO.parts)] != "tests"
                  and ("sys.path" in p.read_text() or "from tests" in p.read_text())]  # fmt: skip
@@ -119,16 +137,18 @@ def test_core_does_not_import_lerobot_or_robosuite(tmp_path):
     assert res.stdout.strip() == "[]"
 
 
-@pytest.mark.parametrize(
-    "name", ["demo", "collect", "teleop", "benchmark", "calibrate", "select-adversarial", "bundle", "check",
-             "value-report"],
-)  # fmt: skip
+def _subcommands() -> list[str]:
+    from lerobot_bgr_tools.cli import SUBCOMMANDS
+
+    return list(SUBCOMMANDS)
+
+
+@pytest.mark.parametrize("name", _subcommands())
 def test_every_subcommand_has_its_own_help(name, capsys):
     """Each subcommand's module wires its options into the parser, and `lerobot-bgr <name> --help` describes
     every one of them."""
-    from lerobot_bgr.cli import SUBCOMMANDS, main
+    from lerobot_bgr_tools.cli import SUBCOMMANDS, main
 
-    assert name in SUBCOMMANDS
     with pytest.raises(SystemExit) as done:
         main([name, "--help"])
     assert done.value.code == 0
@@ -141,7 +161,7 @@ def test_every_subcommand_has_its_own_help(name, capsys):
 
 @pytest.mark.parametrize("episodes", [12])
 def test_demo_command_writes_summary_and_plot(tmp_path, episodes, capsys):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     assert main(["demo", "--episodes", str(episodes), "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -153,26 +173,63 @@ def test_demo_command_writes_summary_and_plot(tmp_path, episodes, capsys):
     assert "< threshold" in out and "bgr_no_skew" in out
 
 
-def test_help_of_the_console_script_and_of_its_light_subcommands_imports_no_torch(tmp_path):
-    """`lerobot-bgr --help`, `demo --help` and `collect --help` answer at once (well under a second here); the
-    subcommands of the LeRobot policy package import LeRobot, which LeRobot's own registration needs."""
+@pytest.mark.parametrize("name", [None, *_subcommands()])
+def test_help_of_the_console_script_and_of_every_subcommand_imports_neither_torch_nor_lerobot(tmp_path, name):
+    """`lerobot-bgr --help` and `lerobot-bgr <subcommand> --help` answer at once: building a parser imports no
+    torch, LeRobot or robosuite (and so not the LeRobot plugin, whose registration needs LeRobot)."""
     res = run_py(
-        "import sys\nfrom lerobot_bgr.cli import build_parser\n"
-        "for c in (None, 'demo', 'collect'):\n    build_parser(c).format_help()\n"
-        "print(sorted(m for m in ('torch', 'lerobot', 'robosuite') if m in sys.modules))",
+        "import sys\nfrom lerobot_bgr_tools.cli import build_parser\n"
+        f"build_parser({name!r}).format_help()\n"
+        "print(sorted(m for m in ('torch', 'lerobot', 'robosuite', 'lerobot_policy_bgr') if m in sys.modules))",
         tmp_path,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "[]"
 
 
+def test_calibrates_judge_help_names_every_rule(capsys):
+    from lerobot_bgr.algorithm import JUDGE_RULES
+    from lerobot_bgr_tools.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert all(rule in out for rule in JUDGE_RULES)
+
+
 def test_the_console_scripts_own_help_lists_every_subcommand_in_plain_text(capsys):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     with pytest.raises(SystemExit):
         main(["--help"])
     out = capsys.readouterr().out
     assert "``" not in out and "lerobot-train" in out
-    for name in ("demo", "collect", "teleop", "benchmark", "calibrate", "select-adversarial", "bundle", "check",
-                 "value-report"):  # fmt: skip
+    for name in _subcommands():
         assert f"    {name}" in out, name
+
+
+def test_the_plugins_start_up_hook_filters_one_line_for_bgr_with_paths_and_names_bad_json(tmp_path, caplog):
+    """lerobot_policy_bgr.startup.on_lerobot_start, the plugin's one import-time action."""
+    import logging
+
+    from lerobot_policy_bgr.startup import ScratchWarningFilter, on_lerobot_start
+
+    logger = logging.getLogger("lerobot.configs.eval")
+    scratch = logging.LogRecord("lerobot.configs.eval", logging.WARNING, "", 0, "built from scratch", (), None)
+    other = logging.LogRecord("lerobot.configs.eval", logging.WARNING, "", 0, "something else", (), None)
+    try:
+        on_lerobot_start(["--policy.type=bgr", "--policy.base_policy_path=/b"])
+        on_lerobot_start(["--policy.type=bgr", "--policy.base_policy_path=/b"])  # again: replaced, not stacked
+        assert sum(isinstance(f, ScratchWarningFilter) for f in logger.filters) == 1
+        assert not logger.filter(scratch) and logger.filter(other)
+        on_lerobot_start(["--policy.type=diffusion"])  # any other run keeps LeRobot's warning
+        assert logger.filter(scratch)
+        (tmp_path / "config.json").write_text("{not json")
+        with caplog.at_level(logging.ERROR):
+            message = on_lerobot_start([f"--policy.path={tmp_path}"])
+        assert message and f"{tmp_path / 'config.json'} is not valid JSON" in message and message in caplog.text
+        (tmp_path / "config.json").write_text("{}")
+        assert on_lerobot_start([f"--policy.path={tmp_path}"]) is None
+        assert on_lerobot_start(["--policy.path=/nonexistent"]) is None
+    finally:
+        on_lerobot_start(sys.argv[1:])

@@ -33,15 +33,15 @@ def test_bgr_on_ee_deltas_collect_train_eval(env_type, tmp_path):
     from lerobot.envs.factory import make_env_config
     from lerobot.envs.utils import env_to_policy_features
 
+    from lerobot_bgr_tools.evaluate import evaluate
     from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
     from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
-    from lerobot_policy_bgr.evaluate import evaluate
 
     spec, episodes, fps, k = PEERS[env_type]
     torch.set_num_threads(1)
     root, repo = tmp_path / "demos", f"local/{env_type}"
-    cmd = [sys.executable, "-m", "lerobot_bgr.cli", "collect", "--env", env_type, "--episodes", str(episodes),
+    cmd = [sys.executable, "-m", "lerobot_bgr_tools.cli", "collect", "--env", env_type, "--episodes", str(episodes),
            "--root", str(root), "--repo-id", repo, "--workers", "2"]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-3000:]

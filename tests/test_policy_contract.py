@@ -1,19 +1,14 @@
 """LeRobot's policy contract (the checks of LeRobot v0.6.1's tests/policies/test_policies.py, which the wheel
-does not ship) for ``bgr`` and ``bgr_value``, and the version-1 config migration."""
+does not ship) for ``bgr`` and ``bgr_value``, and the saved config's version."""
 
 import inspect
 import json
-from pathlib import Path
 
 import pytest
 import torch
-from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.factory import get_policy_class, make_policy_config
 
-from lerobot_policy_bgr.bgr.geometry import V1_FIELDS
-
-FIXTURES = Path(__file__).parent / "fixtures"
 POLICIES = ("bgr", "bgr_value")
 
 
@@ -59,28 +54,4 @@ def test_bgr_without_trained_sub_policies_refuses_to_act(tmp_path):
     policy.save_pretrained(tmp_path / "bgr")
     saved = json.loads((tmp_path / "bgr" / "config.json").read_text())
     assert saved["config_version"] == 2 and saved["action_space"]["type"] == "absolute_ee"
-    assert not set(V1_FIELDS) & set(saved)  # the deprecated flat names are never written
     assert not policy_cls.from_pretrained(tmp_path / "bgr").ready
-
-
-def test_version_1_franka_config_keeps_its_geometry(tmp_path):
-    (tmp_path / "config.json").write_text((FIXTURES / "bgr_v1_franka_config.json").read_text())
-    cfg = PreTrainedConfig.from_pretrained(tmp_path)
-    assert cfg.recovery.mode == "open_loop" and cfg.action_space.type == "absolute_ee"
-    assert cfg.recovery.home_position == (-0.10, 0.0, 1.01) and cfg.recovery.home_rotation == (-0.125, 0.0, 0.0)
-    assert (cfg.recovery.lift_height, cfg.recovery.open_steps, cfg.recovery.home_steps) == (0.10, 5, 20)
-    space = cfg.action_space.build(7, 7)
-    assert (space.position, space.state_position, space.rotation, space.gripper) == ((0, 1, 2), (0, 1, 2), (3, 6), 6)
-    assert (space.gripper_open, space.lift_axis, space.state_rotation) == (-1.0, 2, None)
-    assert all(getattr(cfg, k) is None for k in V1_FIELDS)
-    # a CLI override of a nested field on top of a version-1 file
-    cfg = PreTrainedConfig.from_pretrained(tmp_path, cli_overrides=["--recovery.settle_steps=9"])
-    assert cfg.recovery.settle_steps == 9 and cfg.recovery.mode == "open_loop"
-
-
-def test_version_1_point_config_means_no_rotation_gripper_or_lift(tmp_path):
-    (tmp_path / "config.json").write_text((FIXTURES / "bgr_v1_point_config.json").read_text())
-    cfg = PreTrainedConfig.from_pretrained(tmp_path)
-    space = cfg.action_space.build(2, 2)
-    assert (space.position, space.rotation, space.gripper, space.lift_axis) == ((0, 1), None, None, None)
-    assert cfg.recovery.home_position == (0.0, 0.0) and cfg.k == 8 and cfg.num_samples == 3

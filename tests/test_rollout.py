@@ -48,11 +48,11 @@ def test_bgr_through_lerobot_rollout_on_the_sim_franka(tmp_path):
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_bgr_envs.franka_env import BGR_GEOMETRY
-    from lerobot_policy_bgr.bundle import bundle
+    from lerobot_bgr_tools.bundle import bundle
 
     torch.set_num_threads(1)
     demos, repo = tmp_path / "demos", "bgr-tests/objectlift_pixels"
-    cmd = [sys.executable, "-m", "lerobot_bgr.cli", "collect", "--env", "bgr_objectlift", "--episodes", "3",
+    cmd = [sys.executable, "-m", "lerobot_bgr_tools.cli", "collect", "--env", "bgr_objectlift", "--episodes", "3",
            "--root", str(demos), "--repo-id", repo, "--obs-type", "pixels", "--image-size", "32",
            "--workers", "2"]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=CLI_ENV)

@@ -15,9 +15,9 @@ from lerobot.policies.factory import make_policy, make_pre_post_processors
 from safetensors.torch import load_file
 from synthetic_dataset import IMAGE_KEY, make_progress_dataset
 
+from lerobot_bgr_tools.value_report import predict_episodes, rank_correlation
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
-from lerobot_policy_bgr.value_report import predict_episodes, rank_correlation
 
 REPO = "local/bgr_progress"
 
@@ -96,7 +96,7 @@ def test_cli_checkpoint_reloads_with_equal_parameters_and_processors(trained, da
 
 
 def test_value_report_writes_plot_and_calibration(trained, dataset_root, tmp_path):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     assert (
         main(
@@ -141,7 +141,7 @@ def test_value_report_writes_plot_and_calibration(trained, dataset_root, tmp_pat
 
 
 def test_value_report_refuses_missing_episodes_and_another_envs_dataset(trained, dataset_root, tmp_path):
-    from lerobot_bgr.cli import main
+    from lerobot_bgr_tools.cli import main
 
     def report(root, *episodes):
         args = ["value-report", "--value-path", str(trained), "--repo-id", REPO, "--root", str(root), "--episodes"]

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from lerobot_bgr.workers import spawn_pool
+from lerobot_bgr_tools.workers import spawn_pool
 
 
 def alive(pid: int) -> bool:
@@ -28,7 +28,7 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path, how):
     pids = tmp_path / "pids"
     parent = textwrap.dedent(f"""
         import os, time
-        from lerobot_bgr.workers import spawn_pool
+        from lerobot_bgr_tools.workers import spawn_pool
 
         def work(path):
             with open(path, "a") as f:
@@ -62,7 +62,7 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path, how):
 
 def test_die_with_parent_exits_when_the_parent_is_already_gone():
     """The race prctl's man page warns of: the request comes after the parent died."""
-    code = "from lerobot_bgr.workers import die_with_parent; die_with_parent(1); print('still here')"
+    code = "from lerobot_bgr_tools.workers import die_with_parent; die_with_parent(1); print('still here')"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     if sys.platform.startswith("linux"):
         assert res.returncode == 1 and "still here" not in res.stdout
@@ -71,7 +71,7 @@ def test_die_with_parent_exits_when_the_parent_is_already_gone():
 
 
 def test_die_with_parent_keeps_a_process_whose_parent_lives():
-    code = f"from lerobot_bgr.workers import die_with_parent; print(die_with_parent({os.getpid()}))"
+    code = f"from lerobot_bgr_tools.workers import die_with_parent; print(die_with_parent({os.getpid()}))"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and res.stdout.strip() == str(sys.platform.startswith("linux"))
 
@@ -111,7 +111,7 @@ class CountingJob:
 
 
 def test_run_jobs_collects_every_jobs_result_and_progress(monkeypatch):
-    from lerobot_policy_bgr import benchmark_jobs
+    from lerobot_bgr_tools import benchmark_jobs
 
     jobs = [CountingJob("base", [1, 2]), CountingJob("bgr", [3], part=1), CountingJob("bgr_no_skew", [4, 5, 6])]
     updates = []

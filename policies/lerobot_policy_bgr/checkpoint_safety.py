@@ -196,14 +196,3 @@ def check_any_checkpoint(path: str, revision: str | None = None) -> str:
 
 
 # ``lerobot-bgr check``
-def add_arguments(parser) -> None:
-    parser.add_argument("path", help="checkpoint folder or hub id (owner/name)")
-    parser.add_argument("--revision", default=None, help="hub revision (branch, tag or commit)")
-
-
-def run(args) -> None:
-    try:
-        kind = check_any_checkpoint(args.path, args.revision)
-    except (UnsafeCheckpointError, FileNotFoundError) as e:
-        raise SystemExit(f"refused: {e}") from None
-    print(f"{args.path}: a {kind} checkpoint; config, weights and processors pass the loading checks")

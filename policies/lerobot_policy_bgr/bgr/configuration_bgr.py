@@ -2,24 +2,22 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import draccus
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
 from lerobot_bgr.algorithm import JUDGE_RULES, MODES, STRIDE_PHASES
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
-from lerobot_policy_bgr.bgr.geometry import V1_FIELDS, ActionSpaceConfig, RecoveryConfig, SkewConfig, migrate_v1
+from lerobot_policy_bgr.bgr.geometry import ActionSpaceConfig, RecoveryConfig, SkewConfig
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 from lerobot_policy_bgr.checkpoint_safety import is_local
 
-CONFIG_VERSION = 2  # 1: flat geometry fields (still read, see geometry.migrate_v1)
+CONFIG_VERSION = 2  # 1 (flat geometry fields) was never released and is not read
 
 
 def _default_base() -> DiffusionConfig:
@@ -126,42 +124,9 @@ class BGRConfig(PreTrainedConfig):
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=dict)  # sub-policies normalise
     config_version: int = CONFIG_VERSION
 
-    # Version-1 names (flat geometry) of action_space.* / recovery.* fields: read from checkpoints saved
-    # before the nested config, moved into the nested parts in __post_init__, never saved. Deprecated.
-    skew_action_dims: tuple[int, ...] | None = None
-    avoid_state_key: str | None = None
-    avoid_state_dims: tuple[int, ...] | None = None
-    eef_pos_state_dims: tuple[int, ...] | None = None
-    action_position_dims: tuple[int, ...] | None = None
-    action_rotation_dims: tuple[int, ...] | None = None
-    gripper_index: int | None = None
-    gripper_open: float | None = None
-    lift_axis: int | None = None
-    lift_height: float | None = None
-    home_position: tuple[float, ...] | None = None
-    home_rotation: tuple[float, ...] | None = None
-    recovery_open_steps: int | None = None
-    recovery_lift_steps: int | None = None
-    recovery_home_steps: int | None = None
-    recovery_settle_steps: int | None = None
-
     def __post_init__(self) -> None:
         super().__post_init__()
         self._resolved = False
-        v1 = {k: getattr(self, k) for k in V1_FIELDS}
-        if any(v is not None for v in v1.values()):
-            logging.getLogger(__name__).info("bgr: moving version-1 geometry fields into action_space / recovery")
-            migrate_v1(v1, self.action_space, self.recovery)
-            for k in V1_FIELDS:
-                setattr(self, k, None)
-
-    def _save_pretrained(self, save_directory: Path) -> None:
-        """config.json without the (always empty) version-1 fields."""
-        raw = draccus.encode(self, PreTrainedConfig)
-        for k in V1_FIELDS:
-            raw.pop(k, None)
-        with open(Path(save_directory) / "config.json", "w") as f:
-            json.dump(raw, f, indent=4)
 
     def resolve_sub_configs(self) -> None:
         """Read the sub-checkpoints' configs (once), so the dataset windows match a loaded base, and apply

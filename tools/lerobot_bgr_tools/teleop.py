@@ -12,15 +12,16 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from lerobot.datasets import LeRobotDataset
-from lerobot.utils.constants import ACTION
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from lerobot_bgr_envs.recording import dataset_features, obs_to_frame
 from lerobot_bgr_envs.tasks import TASKS
+
+if TYPE_CHECKING:
+    from lerobot.datasets import LeRobotDataset
 
 ENVS = {k: t.make_env for k, t in TASKS.items() if t.teleop}
 
@@ -65,6 +66,11 @@ def record_teleop(
     progress: bool = True,
 ) -> tuple[LeRobotDataset, dict]:
     """Record ``episodes`` successful teleoperated demos (attempt ``i`` uses seed ``seed + i``)."""
+    from lerobot.datasets import LeRobotDataset  # here, not at import: `lerobot-bgr teleop --help` stays light
+    from lerobot.utils.constants import ACTION
+
+    from lerobot_bgr_envs.recording import dataset_features, obs_to_frame
+
     features = dataset_features(env.observation_space, env.action_space.shape[0], use_videos)
     ds = LeRobotDataset.create(repo_id, fps=20, features=features, root=root, use_videos=use_videos)
     kept, rejected = [], []

@@ -63,11 +63,11 @@ def record_rollouts(
     import torch
     from lerobot.configs.policies import PreTrainedConfig
 
-    from lerobot_bgr_envs.collect import quiet_datasets
     from lerobot_bgr_envs.recording import dataset_features, write_episodes
     from lerobot_bgr_envs.tasks import TASKS
-    from lerobot_policy_bgr.evaluate import evaluate
-    from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn, trained_obs
+    from lerobot_bgr_tools.collect import quiet_datasets
+    from lerobot_bgr_tools.evaluate import evaluate
+    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn, trained_obs
 
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
@@ -183,7 +183,7 @@ def rollout_traces(value: Path, dataset) -> tuple[list, float | None]:
     distribution per episode (in episode order, as the policy reads them online) and the head's demo rate."""
     import torch
 
-    from lerobot_policy_bgr.value_report import load_value_head, predict_episodes
+    from lerobot_bgr_tools.value_report import load_value_head, predict_episodes
 
     policy, pre = load_value_head(Path(value))
     with torch.no_grad():

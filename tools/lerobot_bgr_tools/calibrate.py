@@ -20,7 +20,6 @@ from types import SimpleNamespace
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from lerobot_bgr.algorithm import JUDGE_RULES
     from lerobot_bgr_envs.tasks import TASKS
 
     parser.add_argument("--base", required=True, help="trained diffusion checkpoint (pretrained_model dir)")
@@ -54,9 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--judge",
         default="always",
-        choices=JUDGE_RULES,
-        help="the --policy.judge rule the ratio is for: each successful rollout is scored only at the steps that "
-        "rule lets the monitor trigger at (default: always, the paper's)",
+        help="the --policy.judge rule the ratio is for (always, before_grasp, before_grasp_or_obstructed): each "
+        "successful rollout is scored only at the steps that rule lets the monitor trigger at (default: always, "
+        "the paper's)",
     )
     parser.add_argument(
         "--obstruction-lag",
@@ -126,6 +125,10 @@ def calibration_record(
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
     :func:`calibrate_from_rollouts`)."""
+    from lerobot_bgr.algorithm import JUDGE_RULES  # checked here: the parser is built without torch
+
+    if args.judge not in JUDGE_RULES:
+        raise SystemExit(f"--judge: unknown rule {args.judge!r}; expected one of {', '.join(JUDGE_RULES)}")
     if args.rollouts is not None:
         given = [f for f, v in (("--episodes", args.episodes), ("--seed", args.seed), ("--horizon", args.horizon))
                  if v is not None]  # fmt: skip
@@ -188,8 +191,8 @@ def calibrate(
     from lerobot.configs.policies import PreTrainedConfig
 
     from lerobot_bgr_envs.tasks import TASKS
-    from lerobot_policy_bgr.evaluate import evaluate
-    from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn, trained_obs
+    from lerobot_bgr_tools.evaluate import evaluate
+    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn, trained_obs
 
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
@@ -266,7 +269,7 @@ def calibrate_from_rollouts(
     obstruction_lag: float | None = None,
     grasp_threshold: float | None = None,
 ) -> dict:
-    """As :func:`calibrate`, from base rollouts recorded before (a :func:`~lerobot_policy_bgr.rollouts.record_rollouts`
+    """As :func:`calibrate`, from base rollouts recorded before (a :func:`~lerobot_bgr_tools.rollouts.record_rollouts`
     output of ``base`` on ``env``'s ``train`` variant): the ``value`` head is read over their frames, which are
     the observations it reads online, so the traces are those a live calibration would record. Rollouts on
     another env or variant are refused (on ``test`` they would show the monitor the perturbation it is judged
@@ -274,8 +277,8 @@ def calibrate_from_rollouts(
     from lerobot.configs.policies import PreTrainedConfig
 
     from lerobot_bgr.step_loop import attempt_signals
-    from lerobot_policy_bgr.factory import make_bgr_policy, trained_obs
-    from lerobot_policy_bgr.rollouts import episode_arrays, load_rollouts, rollout_traces
+    from lerobot_bgr_tools.factory import make_bgr_policy, trained_obs
+    from lerobot_bgr_tools.rollouts import episode_arrays, load_rollouts, rollout_traces
 
     dataset, outcomes = load_rollouts(Path(rollouts))
     if outcomes.get("env") != env or outcomes.get("variant") != "train":

@@ -73,8 +73,8 @@ def select_adversarial_objects(
 
     from lerobot_bgr_envs.objectlift import SimObjectLiftEnv
     from lerobot_bgr_envs.objects import candidate_pool, select_adversarial
-    from lerobot_policy_bgr.evaluate import evaluate
-    from lerobot_policy_bgr.factory import trained_obs
+    from lerobot_bgr_tools.evaluate import evaluate
+    from lerobot_bgr_tools.factory import trained_obs
 
     if n > pool_size:
         raise ValueError(f"--n {n} is more than the --pool {pool_size} objects it is picked from")

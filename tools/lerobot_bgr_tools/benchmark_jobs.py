@@ -8,12 +8,12 @@ import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot_policy_bgr.benchmark_presets import METHODS, Preset
-from lerobot_policy_bgr.factory import make_bgr_policy, make_env_fn
+from lerobot_bgr_tools.benchmark_presets import METHODS, Preset
+from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
 
 
 def preset_obs(preset: Preset) -> dict:
-    """What the preset's policies see, as :mod:`lerobot_policy_bgr.factory` keywords."""
+    """What the preset's policies see, as :mod:`lerobot_bgr_tools.factory` keywords."""
     return {"obs_type": preset.obs_type, "image_size": preset.image_size}
 
 
@@ -44,7 +44,7 @@ class EvalJob:
         each episode's judged steps (None under the paper's ``judge`` rule: every step) instead (calibration)."""
         import torch
 
-        from lerobot_policy_bgr.evaluate import evaluate
+        from lerobot_bgr_tools.evaluate import evaluate
 
         torch.set_num_threads(1)
         torch.manual_seed(self.seed)  # per job, so a job's result does not depend on which worker ran it
@@ -96,7 +96,7 @@ def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int
     """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes.
 
     The workers are spawned (robosuite's GL contexts and torch do not survive fork) and exit with this process,
-    also when it is killed (:func:`lerobot_bgr.workers.spawn_pool`)."""
+    also when it is killed (:func:`lerobot_bgr_tools.workers.spawn_pool`)."""
     from tqdm import tqdm
 
     total = sum(len(j.eval_seeds) for j in jobs)
@@ -107,7 +107,7 @@ def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int
     import multiprocessing as mp
     import queue as queue_mod
 
-    from lerobot_bgr.workers import spawn_pool
+    from lerobot_bgr_tools.workers import spawn_pool
 
     # longest first (BGR samples N chunks and recovers), so the workers finish together
     order = sorted(jobs, key=lambda j: METHODS.index(j.method), reverse=True)

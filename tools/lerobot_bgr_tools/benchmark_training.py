@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from lerobot_policy_bgr.benchmark_presets import Preset
+from lerobot_bgr_tools.benchmark_presets import Preset
 
 # one DataLoader worker when there is a spare core: LeRobotDataset's delta-timestamp queries cost more than a
 # diffusion update on CPU; on 2 cores one worker trains 2.30x faster than none, two only 2.05x
@@ -138,7 +138,7 @@ def _run_train(cmd: list[str], policy_type: str, seed: int, out: Path, append: b
 
 def collect_demos(preset: Preset, env_type: str, data_root: Path) -> Path:
     """The preset's expert demos of ``env_type``/train under ``data_root`` (reused when already collected)."""
-    from lerobot_bgr_envs.collect import CollectRequest, collect
+    from lerobot_bgr_tools.collect import CollectRequest, collect
 
     demos = preset.num_demos(env_type)
     data = data_root / f"{env_type}_train_{demos}_{preset.obs_type}"

@@ -51,7 +51,7 @@ class EpisodeOutcome:
     success_point: list[float] | None = None
     start_env_state: list[float] | None = None
     # how often the policy (not a recovery) commanded the gripper from open to a grasp: 1 on a success is a
-    # single-attempt success (the base-quality gate, lerobot_policy_bgr.base_gate); 0 without a gripper
+    # single-attempt success (the base-quality gate, lerobot_bgr_tools.base_gate); 0 without a gripper
     gripper_closes: int = 0
 
     def to_dict(self) -> dict:

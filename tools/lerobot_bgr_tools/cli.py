@@ -19,39 +19,39 @@ DESCRIPTION = (
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("lerobot_bgr.demo", "Algorithm 1 on a synthetic point world: four methods on matched seeds, with plots"),
     "collect": (
-        "lerobot_bgr_envs.collect",
+        "lerobot_bgr_tools.collect",
         "Record scripted-expert demos into a LeRobotDataset v3 (parallel workers, resumable)",
     ),
     "teleop": (
-        "lerobot_bgr_envs.teleop",
+        "lerobot_bgr_tools.teleop",
         "Record your own Franka demos with a robosuite keyboard / SpaceMouse into the same dataset format",
     ),
     "benchmark": (
-        "lerobot_policy_bgr.benchmark",
+        "lerobot_bgr_tools.benchmark",
         "Demos -> lerobot-train -> base / interval / bgr_no_skew / bgr on matched seeds -> results and figures",
     ),
     "calibrate": (
-        "lerobot_policy_bgr.calibrate",
+        "lerobot_bgr_tools.calibrate",
         "Pick bgr's progress_ratio from successful base-policy rollouts (the base's own pace, not the experts')",
     ),
     "select-adversarial": (
-        "lerobot_policy_bgr.select_adversarial",
+        "lerobot_bgr_tools.select_adversarial",
         "Pick SimObjectLift's adversarial objects: the novel ones a trained base policy lifts least often",
     ),
     "bundle": (
-        "lerobot_policy_bgr.bundle",
+        "lerobot_bgr_tools.bundle",
         "Bundle a trained diffusion base and bgr_value head into one bgr checkpoint (to evaluate, share or push)",
     ),
     "check": (
-        "lerobot_policy_bgr.checkpoint_safety",
+        "lerobot_bgr_tools.check",
         "Check a checkpoint (folder or hub id) the way loading it would, and name any file that would be refused",
     ),
     "record-rollouts": (
-        "lerobot_policy_bgr.rollouts",
+        "lerobot_bgr_tools.rollouts",
         "Record the base policy's own rollouts, failures kept, as a LeRobotDataset (for a failure-aware value head)",
     ),
     "value-report": (
-        "lerobot_policy_bgr.value_report",
+        "lerobot_bgr_tools.value_report",
         "Plot a trained bgr_value head against true progress and replay the monitor on held-out episodes",
     ),
 }

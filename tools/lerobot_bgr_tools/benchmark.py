@@ -15,9 +15,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from lerobot_policy_bgr.benchmark_jobs import EvalJob, run_jobs
-from lerobot_policy_bgr.benchmark_presets import METHODS, PRESETS, Preset
-from lerobot_policy_bgr.benchmark_training import collect_demos, log_line, train_models
+from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
+from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS, Preset
+from lerobot_bgr_tools.benchmark_training import collect_demos, log_line, train_models
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -107,7 +107,7 @@ def benchmark_calibration(
     ``lerobot-bgr calibrate --target-false-trigger-rate`` refuses instead of falling back; the benchmark must
     run on, and the quantile-0 rule is the one it used before the conformal rule existed.
     """
-    from lerobot_policy_bgr.calibrate import calibration_record
+    from lerobot_bgr_tools.calibrate import calibration_record
 
     rule = {"judged": judged, "judge": judge}  # the steps the preset's --policy.judge rule lets the monitor judge
     if target_rate is None:
@@ -129,10 +129,10 @@ def _gate(
     ratio: dict,
     data: Path,
 ) -> dict:
-    """Per model seed and perturbed variant: the base-quality gate (:mod:`lerobot_policy_bgr.base_gate`) from
+    """Per model seed and perturbed variant: the base-quality gate (:mod:`lerobot_bgr_tools.base_gate`) from
     bare-base rollouts on held-out start states of ``train`` and of that variant, with the monitor as bgr will run
     it (the calibrated ``progress_ratio`` in ``ratio``); ``"passed"`` per model seed: every variant's gate."""
-    from lerobot_policy_bgr.base_gate import gate_metrics
+    from lerobot_bgr_tools.base_gate import gate_metrics
 
     seeds = list(range(first_seed, first_seed + preset.gate_episodes))
     perturbed = [v for v in variants if v != "train"] or ["train"]
@@ -226,8 +226,8 @@ def benchmark(
     of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
     import torch
 
-    from lerobot_policy_bgr.benchmark_report import write_report
-    from lerobot_policy_bgr.evaluate import summarize
+    from lerobot_bgr_tools.benchmark_report import write_report
+    from lerobot_bgr_tools.evaluate import summarize
 
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)

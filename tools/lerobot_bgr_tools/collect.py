@@ -23,9 +23,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from lerobot_bgr.workers import spawn_pool
 from lerobot_bgr_envs.entry_points import load_object
 from lerobot_bgr_envs.tasks import TASKS
+from lerobot_bgr_tools.workers import spawn_pool
 
 # env name -> (make_env(task, obs_type, image_size), make_expert(env, rng), max_steps, max_length)
 EXPERTS = {k: (t.make_env, t.expert, t.max_demo_steps, t.max_demo_length) for k, t in TASKS.items()}

@@ -13,11 +13,12 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
 from tqdm import tqdm
 
-from lerobot_bgr import ProgressMonitor, bin_centers, progress_to_bin
+if TYPE_CHECKING:  # torch is imported where a report runs: `lerobot-bgr value-report --help` stays light
+    import torch
 
 REQUIRED_FILES = ("config.json", "model.safetensors", "policy_preprocessor.json")
 
@@ -44,6 +45,8 @@ class EpisodeValues:
 
     @property
     def expected(self) -> torch.Tensor:
+        from lerobot_bgr.progress import bin_centers
+
         return self.probs @ bin_centers(self.probs.shape[-1], self.probs.dtype)
 
 
@@ -84,12 +87,20 @@ def rank_correlation(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((ra @ rb) / denom) if denom > 0 else float("nan")
 
 
-@torch.inference_mode()
 def predict_episodes(policy, preprocessor, dataset, batch_size: int = 64) -> dict[int, EpisodeValues]:
     """Value distributions of every frame of ``dataset``, grouped per episode in frame order."""
+    import torch
+
     from lerobot_policy_bgr.bgr_value.modeling_bgr_value import episode_tables
 
-    start, length, _ = episode_tables(dataset.meta)
+    with torch.inference_mode():
+        return _predict(policy, preprocessor, dataset, batch_size, episode_tables(dataset.meta))
+
+
+def _predict(policy, preprocessor, dataset, batch_size, tables) -> dict[int, EpisodeValues]:
+    import torch
+
+    start, length, _ = tables
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     rows: dict[int, list[tuple[int, torch.Tensor]]] = {}
     for batch in tqdm(loader, desc="value head", leave=False):
@@ -107,12 +118,18 @@ def predict_episodes(policy, preprocessor, dataset, batch_size: int = 64) -> dic
 
 def replay_monitor(episodes: dict[int, EpisodeValues], rate: float, k: int, n_std: float) -> None:
     """Fills each episode's ``trigger_steps`` by running the deployment monitor over its frames."""
+    from lerobot_bgr.monitor import ProgressMonitor
+
     for ev in episodes.values():
         mon = ProgressMonitor(expected_progress_per_step=rate, k=k, n_std=n_std, num_envs=1)
         ev.trigger_steps = [t for t, p in enumerate(ev.probs) if bool(mon.update(p.unsqueeze(0))[0])]
 
 
 def calibration(episodes: dict[int, EpisodeValues]) -> dict[str, float]:
+    import torch
+
+    from lerobot_bgr.progress import bin_centers, progress_to_bin
+
     probs = torch.cat([e.probs for e in episodes.values()])
     true = torch.cat([e.true_progress for e in episodes.values()]).double()
     bins = progress_to_bin(true.clamp(0, 1), probs.shape[-1])

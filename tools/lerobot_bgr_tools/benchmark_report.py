@@ -14,14 +14,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from lerobot_bgr.plots import plot_trace  # noqa: E402
 from lerobot_bgr.telemetry import StepRecord  # noqa: E402
-from lerobot_policy_bgr.attempts import (  # noqa: E402
+from lerobot_bgr_tools.attempts import (  # noqa: E402
     affordance_outcomes,
     attempt_outcomes,
     caddy_frame_points,
     mean_attempt_gap,
 )
-from lerobot_policy_bgr.benchmark_presets import METHODS  # noqa: E402
-from lerobot_policy_bgr.benchmark_stats import matched_pairs  # noqa: E402
+from lerobot_bgr_tools.benchmark_presets import METHODS  # noqa: E402
+from lerobot_bgr_tools.benchmark_stats import matched_pairs  # noqa: E402
 
 COLORS = {"base": "gray", "interval": "tab:orange", "bgr_no_skew": "tab:cyan", "bgr": "tab:blue"}
 
@@ -90,7 +90,7 @@ def markdown_table(results: dict) -> str:
                     lines.append(f"{key}, `{m}` attempts by nearest affordance (successful / all): " + ", ".join(cells))
     for env_type, per_model in results.get("gate", {}).items():
         lines.append("")
-        lines.append(f"{env_type}: base-quality gate on held-out start states (lerobot_policy_bgr.base_gate):")
+        lines.append(f"{env_type}: base-quality gate on held-out start states (lerobot_bgr_tools.base_gate):")
         for seed, g in per_model.items():
             for variant, m in g["variants"].items():
                 lines.append(f"- model {seed}, {variant}: " + gate_line(m))
@@ -112,7 +112,7 @@ def below_gate(results: dict, key: str) -> str:
 
 
 def gate_line(m: dict) -> str:
-    """One gate record (:func:`lerobot_policy_bgr.base_gate.gate_metrics`) in a sentence."""
+    """One gate record (:func:`lerobot_bgr_tools.base_gate.gate_metrics`) in a sentence."""
 
     def f(x, fmt="{:.2f}"):
         return "–" if x is None else fmt.format(x)

@@ -1,4 +1,4 @@
-"""What the attempts of an episode did, from ``results.json`` episodes (:class:`~lerobot_policy_bgr.evaluate.
+"""What the attempts of an episode did, from ``results.json`` episodes (:class:`~lerobot_bgr_tools.evaluate.
 EpisodeOutcome` dicts): where each attempt ended, how far apart consecutive attempts went, which CaddyGrasp
 affordance each went for, how first attempts and retries fared, and which base successes a method cut."""
 

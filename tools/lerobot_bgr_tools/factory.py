@@ -36,7 +36,7 @@ def env_config(env_type: str, variant: str, obs_type: str = "state", image_size:
 
 
 def make_env_fn(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84) -> Callable:
-    """A no-argument env constructor without gym's TimeLimit: :func:`~lerobot_policy_bgr.evaluate.evaluate`
+    """A no-argument env constructor without gym's TimeLimit: :func:`~lerobot_bgr_tools.evaluate.evaluate`
     counts the horizon in policy steps (recovery excluded, as the paper)."""
     import gymnasium as gym
 

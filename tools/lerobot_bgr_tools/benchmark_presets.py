@@ -43,7 +43,7 @@ class Preset:
     # lerobot-train --save_freq (None: only at the end); a killed benchmark resumes training from the last one
     save_freq: int | None = None
     # base rollouts on held-out train and test start states that measure the base-quality gate before any BGR
-    # number (lerobot_policy_bgr.base_gate); 0: no gate
+    # number (lerobot_bgr_tools.base_gate); 0: no gate
     gate_episodes: int = 32
 
     def num_demos(self, env_type: str) -> int:
@@ -110,7 +110,6 @@ _PAPER_BASE = (
     "--policy.num_inference_steps=10",
 )
 _PAPER_VALUE = ("--policy.value_inputs=images",)
-
 
 
 def _chunking(args: tuple[str, ...], *, horizon: int, n_action_steps: int) -> tuple[str, ...]:
@@ -198,7 +197,7 @@ PRESETS = {
     ),
     # a base worth wrapping, sized for the 2-core CPU machine: 500 demos per task, a 20k-step base (about 85 min
     # of lerobot-train here; it checkpoints every 2000 steps and a rerun resumes it), two model seeds. The base
-    # must pass the base-quality gate (lerobot_policy_bgr.base_gate) before its BGR numbers mean anything; the
+    # must pass the base-quality gate (lerobot_bgr_tools.base_gate) before its BGR numbers mean anything; the
     # benchmark measures the gate first and labels results on a base below it. Differs from `full` in the model
     # seeds (2, not 3), the episodes (64 held-out start states per method, not 100), resumable training, the
     # value head's steps (scaled to 500 demos) and the calibration rollouts (64, not 32)
