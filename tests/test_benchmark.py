@@ -263,14 +263,8 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
 def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
     """benchmarks/merge_results.py: two `--tasks` runs become one results.json; overlaps and other settings are
     refused."""
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "merge_results", Path(__file__).resolve().parents[1] / "benchmarks" / "merge_results.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from lerobot_bgr_tools.studies import merge_results as mod
 
     def run(env, tasks, lr="1e-3"):
         per_key = {k: {f"{env}/test": {m: {"mean": 0.5, "std": 0.0} for m in METHODS}} for k in mod.PER_KEY}
@@ -291,13 +285,9 @@ def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
 
 def test_train_workers_reads_the_last_logged_interval(tmp_path):
     """benchmarks/train_workers.py times each setting from lerobot-train's own last periodic line."""
-    import importlib.util
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("train_workers", root / "benchmarks" / "train_workers.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from lerobot_bgr_tools.studies import train_workers as mod
+
     log = tmp_path / "base.log"
     log.write_text("step:40 loss:0.3 updt_s:0.573 data_s:0.193 smpl\nstep:80 loss:0.2 updt_s:0.231 data_s:0.004\n")
     assert mod.last_interval(log) == (0.231, 0.004)
@@ -344,3 +334,26 @@ def test_a_stopped_training_resumes_from_its_last_checkpoint(tmp_path):
     assert (resumed / "model.safetensors").stat().st_mtime_ns == before
     train_policy(*args, stopped, 6, 0, **kw)  # asked for more: continues from step 4
     assert trained_step(stopped) == 6 and (ckpts / "000006").is_dir()
+
+
+def test_model_seeds_flag_keeps_part_of_a_preset_and_names_a_seed_it_lacks():
+    from lerobot_bgr_tools.benchmark import select_model_seeds
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+
+    strong = PRESETS["strong"]
+    assert select_model_seeds(strong, [1]).model_seeds == (1,)
+    assert select_model_seeds(strong, None) is strong
+    with pytest.raises(SystemExit, match=r"\[5\] not in this preset"):
+        select_model_seeds(strong, [5])
+
+
+@pytest.mark.slow
+def test_gate_only_stops_after_the_gate_with_no_bgr_number(tmp_path):
+    from lerobot_bgr_tools.cli import main
+
+    assert main(["benchmark", "--preset", "smoke", "--output", str(tmp_path), "--gate-only"]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    (gate,) = results["gate"]["bgr_point"].values()
+    assert gate["variants"]["test"]["train_episodes"] == 2 and "passed" in gate
+    assert "calibration" in results and not results["success"] and not results["episodes"]
+    assert "bgr_point: base-quality gate" in (tmp_path / "results.md").read_text()

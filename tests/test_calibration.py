@@ -275,13 +275,9 @@ def test_replaying_a_trace_finds_the_monitors_first_trigger_from_a_start(speeds,
 def test_monitor_replay_calibrates_on_half_the_successes_and_measures_on_the_other():
     """benchmarks/monitor_replay.py on synthetic traces: steady successes are spared at the calibrated ratio, a
     success with a deep dip is scored below 0, and a stall after its flagged onset is caught."""
-    import importlib.util
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "monitor_replay.py"
-    spec = importlib.util.spec_from_file_location("monitor_replay", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from lerobot_bgr_tools.studies import monitor_replay as mod
+
     steady = [rollout([0.4 + 0.02 * i] * 90) for i in range(12)]  # slower than the experts: the paper cuts them
     dip = gaussian_bins([min(1.0, 0.008 * t) if not 40 <= t < 50 else 0.1 for t in range(100)], std_bins=1.0)
     stall = rollout([0.9] * 40 + [0.0] * 50)

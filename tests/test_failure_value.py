@@ -227,15 +227,11 @@ def pd_concat(root: Path):
 def test_failure_value_benchmark_scores_heads_on_the_same_rollouts(tmp_path):
     """benchmarks/failure_value.py on synthetic traces: a head whose value drops at the failure catches it sooner
     (paired against one that reads progress over it), and a success with a dip counts as a false trigger."""
-    import importlib.util
 
     from conftest import gaussian_bins
 
-    spec = importlib.util.spec_from_file_location(
-        "fv", Path(__file__).resolve().parents[1] / "benchmarks" / "failure_value.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from lerobot_bgr_tools.studies import failure_value as mod
+
     rate = 0.01
     steady = gaussian_bins([min(1.0, rate * t) for t in range(100)], std_bins=1.0).double()
     dip = gaussian_bins([rate * t if not 40 <= t < 60 else 0.1 for t in range(100)], std_bins=1.0).double()

@@ -1,6 +1,5 @@
 """benchmarks/grasp_replay.py: the grasp step, the command-to-position lag and the per-rule counts it replays."""
 
-import importlib.util
 from argparse import Namespace
 from pathlib import Path
 
@@ -12,10 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("grasp_replay", ROOT / "benchmarks" / "grasp_replay.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from lerobot_bgr_tools.studies import grasp_replay
+
+    return grasp_replay
 
 
 def test_grasp_step_and_lag_are_the_step_loops_own():

@@ -233,3 +233,11 @@ def test_the_plugins_start_up_hook_filters_one_line_for_bgr_with_paths_and_names
         assert on_lerobot_start(["--policy.path=/nonexistent"]) is None
     finally:
         on_lerobot_start(sys.argv[1:])
+
+
+def test_tests_import_modules_not_script_files():
+    """What a test exercises is importable code (the benchmarks' studies live in lerobot_bgr_tools.studies), not a
+    script loaded by its path."""
+    needle = "spec_from_file" + "_location"  # spelt apart so that this file does not count itself
+    loaders = [p.name for p in (REPO / "tests").glob("*.py") if needle in p.read_text()]
+    assert not loaders, loaders

@@ -37,6 +37,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="collect the demos and train the models, then stop (a later run without it reuses them); training "
         "that was stopped resumes from its last checkpoint where the preset saves them",
     )
+    parser.add_argument(
+        "--gate-only",
+        action="store_true",
+        help="stop after the base-quality gate (demos, training, calibration, gate): is the base one BGR can help? "
+        "results.json then holds the gate and the calibration, and no BGR number",
+    )
+    parser.add_argument(
+        "--model-seeds",
+        nargs="+",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="run only these of the preset's model seeds (e.g. 0); default: all of them",
+    )
     parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
     parser.add_argument(
         "--calibration-seed",
@@ -175,6 +189,16 @@ def _fmt(x: float | None) -> str:
     return "–" if x is None else f"{x:.2f}"
 
 
+def select_model_seeds(preset: Preset, seeds: list[int] | None) -> Preset:
+    """The preset restricted to model ``seeds``; a seed the preset lacks is an error."""
+    if not seeds:
+        return preset
+    unknown = sorted(set(seeds) - set(preset.model_seeds))
+    if unknown:
+        raise SystemExit(f"--model-seeds: {unknown} not in this preset (it has: {list(preset.model_seeds)})")
+    return replace(preset, model_seeds=tuple(s for s in preset.model_seeds if s in seeds))
+
+
 def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
     """The preset restricted to ``tasks`` (its own order kept); an env type the preset lacks is an error."""
     if not tasks:
@@ -187,8 +211,11 @@ def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
 
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr benchmark``: the parsed flags passed to :func:`benchmark`."""
+    preset = select_model_seeds(
+        select_tasks(PRESETS[args.preset], getattr(args, "tasks", None)), getattr(args, "model_seeds", None)
+    )
     return benchmark(
-        select_tasks(PRESETS[args.preset], getattr(args, "tasks", None)),
+        preset,
         args.output,
         preset_name=args.preset,
         data_root=args.data_root,
@@ -197,6 +224,7 @@ def run(args: argparse.Namespace) -> dict:
         gate_seed=args.gate_seed,
         workers=args.workers,
         train_only=args.train_only,
+        gate_only=getattr(args, "gate_only", False),
     )
 
 
@@ -221,12 +249,13 @@ def benchmark(
     gate_seed: int = 400_000,
     workers: int = 1,
     train_only: bool = False,
+    gate_only: bool = False,
 ) -> dict:
     """Demos -> base and value head -> calibration -> the four methods on matched start states, for every task
     of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
     import torch
 
-    from lerobot_bgr_tools.benchmark_report import write_report
+    from lerobot_bgr_tools.benchmark_report import write_gate, write_report
     from lerobot_bgr_tools.evaluate import summarize
 
     torch.set_num_threads(1)
@@ -259,6 +288,11 @@ def benchmark(
             results.setdefault("gate_label", {})[env_type] = (
                 f"base below the gate (model seeds {below})" if below else ""
             )
+        if gate_only:
+            results["wall_s"] = round(time.time() - t0, 1)
+            write_gate(results, out)
+            log_line(f"{env_type}: gate measured; wrote {out / 'results.json'} (no BGR evaluation: --gate-only)")
+            continue
         eval_seeds = list(range(eval_seed, eval_seed + preset.episodes))
         jobs = [
             EvalJob(
@@ -299,7 +333,7 @@ def benchmark(
         results["wall_s"] = round(time.time() - t0, 1)
         write_report(results, traces, out)  # after each task: a long run shows (and keeps) what it has so far
         log_line(f"{env_type} done; results so far in {out / 'results.md'}")
-    if train_only:
+    if train_only or gate_only:
         return results
     results["wall_s"] = round(time.time() - t0, 1)
     write_report(results, traces, out)

@@ -127,6 +127,24 @@ def gate_line(m: dict) -> str:
     )
 
 
+def gate_table(results: dict) -> str:
+    """The gate and calibration lines of :func:`markdown_table`, for a run that stopped after the gate."""
+    lines = []
+    for env_type, per_model in results.get("gate", {}).items():
+        lines.append(f"{env_type}: base-quality gate on held-out start states (lerobot_bgr_tools.base_gate):")
+        for seed, g in per_model.items():
+            for variant, m in g["variants"].items():
+                lines.append(f"- model {seed}, {variant}: " + gate_line(m))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_gate(results: dict, out: Path) -> None:
+    """results.json and results.md of a run that stopped after the gate (no BGR numbers, no figures)."""
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    (out / "results.md").write_text(gate_table(results))
+
+
 def write_report(results: dict, traces: dict[str, list[dict]], out: Path) -> None:
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(markdown_table(results) + "\n")
