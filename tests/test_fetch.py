@@ -43,12 +43,25 @@ def test_actions_are_metres_clipped_at_the_peers_scale():
     assert info["action_clipped"] and env.action_space.high[0] == pytest.approx(MAX_DELTA)
 
 
-def test_horizon_leaves_room_for_retries():
+def test_an_episode_runs_past_the_peers_own_50_step_limit_for_retries():
+    """The peer truncates at 50 steps; a BGR episode needs room for an attempt, a recovery and retries: our
+    registered env is not truncated before 4 x 50 steps."""
     import gymnasium as gym
+    import numpy as np
 
     from lerobot_bgr_envs import FETCH_ID
 
-    assert gym.spec(FETCH_ID).max_episode_steps >= 4 * 50  # the peer's own limit is 50
+    env = gym.make(FETCH_ID)
+    env.reset(seed=0)
+    still = np.zeros(env.action_space.shape, np.float32)
+    truncated_at = None
+    for t in range(1, 4 * 50 + 1):
+        _, _, terminated, truncated, _ = env.step(still)
+        if terminated or truncated:
+            truncated_at = t
+            break
+    env.close()
+    assert truncated_at is None or truncated_at == 4 * 50, truncated_at
 
 
 def test_hidden_wall_stops_the_straight_carry_not_the_arc():

@@ -241,3 +241,8 @@ def test_tests_import_modules_not_script_files():
     needle = "spec_from_file" + "_location"  # spelt apart so that this file does not count itself
     loaders = [p.name for p in (REPO / "tests").glob("*.py") if needle in p.read_text()]
     assert not loaders, loaders
+
+
+def test_the_readme_stays_a_users_page():
+    """At most 300 lines: results and lab notes go to docs/ and benchmarks/results/."""
+    assert len((REPO / "README.md").read_text().splitlines()) <= 300
