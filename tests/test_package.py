@@ -246,3 +246,32 @@ def test_tests_import_modules_not_script_files():
 def test_the_readme_stays_a_users_page():
     """At most 300 lines: results and lab notes go to docs/ and benchmarks/results/."""
     assert len((REPO / "README.md").read_text().splitlines()) <= 300
+
+
+def _anchor(heading: str) -> str:
+    import re
+
+    return re.sub(r"[^\w\- ]", "", heading.strip("# ").strip().lower()).replace(" ", "-")
+
+
+def test_every_relative_link_in_the_docs_reaches_a_file_and_a_heading():
+    """README, docs/ and the lab notes beside the results link to each other: a moved section must not leave a
+    dead link behind."""
+    import re
+
+    pages = [REPO / "README.md", *(REPO / "docs").glob("*.md"), *(REPO / "benchmarks").rglob("README.md"),
+             *(REPO / "envs").glob("*.md")]  # fmt: skip
+    dead = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if re.match(r"^(https?:|mailto:)", target):
+                continue
+            path, _, frag = target.partition("#")
+            file = (page.parent / path).resolve() if path else page
+            if not file.exists():
+                dead.append(f"{page.relative_to(REPO)}: {target} (no such file)")
+            elif frag and file.suffix == ".md":
+                headings = {_anchor(line) for line in file.read_text().splitlines() if line.startswith("#")}
+                if frag not in headings:
+                    dead.append(f"{page.relative_to(REPO)}: {target} (no such heading)")
+    assert not dead, dead
