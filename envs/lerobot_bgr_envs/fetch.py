@@ -25,14 +25,12 @@ import contextlib
 import io
 import sys
 
-import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces
 
 from lerobot_bgr_envs import hidden_wall
+from lerobot_bgr_envs.walled_peer import TASKS, WalledPeerEnv  # noqa: F401 (TASKS: configs.py reads module.TASKS)
 
-TASKS = ("train", "test")
 ENV_STATE_DIM = 9  # block position, block rotation, goal
 MAX_DELTA = 0.05  # metres per step: the peer's scale of a full command
 MIN_CARRY = 0.15
@@ -95,70 +93,45 @@ def _peer(task: str):
     return peer_env_class()()
 
 
-class FetchPickPlaceEnv(gym.Env):
+class FetchPickPlaceEnv(WalledPeerEnv):
     """``task``: ``train`` (the peer's scene) or ``test`` (with the hidden wall). State observations only."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
-    TASKS = TASKS
+    NAME = "bgr_fetch"
+    TASK_DESCRIPTION = "pick up the block and place it on the goal"
+    MAX_DELTA = MAX_DELTA
+    AGENT_DIM = 10
+    ENV_STATE_DIM = ENV_STATE_DIM
+    MIN_CARRY = MIN_CARRY
+    WALL_HALF_SIZE = WALL_HALF_SIZE
 
-    def __init__(self, task: str = "train", obs_type: str = "state", image_size: int = 84) -> None:
-        if task not in TASKS:
-            raise ValueError(f"unknown bgr_fetch task {task!r}; expected one of {TASKS}")
-        if obs_type != "state":
-            raise ValueError(f"bgr_fetch supports obs_type 'state' only, got {obs_type!r}")
-        self.task, self.obs_type = task, obs_type
-        self.task_description = "pick up the block and place it on the goal"
-        self.render_mode = "rgb_array"
-        self.sim = _peer(task)
-        self.sim.target_in_the_air = False  # on the table: a carry, which the wall can cut
-        low = np.array([-MAX_DELTA] * 3 + [-1.0], np.float32)
-        self.action_space = spaces.Box(low, -low, dtype=np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "agent_pos": spaces.Box(-np.inf, np.inf, (10,), np.float32),
-                "environment_state": spaces.Box(-np.inf, np.inf, (ENV_STATE_DIM,), np.float32),
-            }
-        )
+    def _make_sim(self, task: str):
         self._raw: dict | None = None
+        sim = _peer(task)
+        sim.target_in_the_air = False  # on the table: a carry, which the wall can cut
+        return sim
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        raw, _ = self.sim.reset(seed=seed)
-        for _ in range(1000):  # redraw from the same stream until block and goal are MIN_CARRY apart
-            if np.linalg.norm(raw["desired_goal"][:2] - raw["observation"][3:5]) >= MIN_CARRY:
-                break
-            raw, _ = self.sim.reset()
-        self._raw = raw
-        if self.task == "test":
-            hidden_wall.place(
-                self.sim.model,
-                self.sim.data,
-                self.sim.wall_body,
-                raw["observation"][3:5],
-                raw["desired_goal"][:2],
-                self.table_height,
-                WALL_HALF_SIZE,
-            )
-        return self._obs(raw), self._info(False)
+    def _peer_reset(self, seed: int | None) -> dict:
+        self._raw = super()._peer_reset(seed)
+        return self._raw
 
-    def step(self, action):
-        action = np.asarray(action, np.float32)
-        if action.shape != (4,):
-            raise ValueError(f"bgr_fetch actions are [dx, dy, dz, grip], got shape {action.shape}")
-        clipped = np.clip(action, self.action_space.low, self.action_space.high)
-        peer = np.concatenate([clipped[:3] / MAX_DELTA, clipped[3:]])
+    def _peer_step(self, action: np.ndarray):
+        peer = np.concatenate([action[:3] / MAX_DELTA, action[3:]])  # the peer scales [-1, 1] by MAX_DELTA
         raw, reward, terminated, truncated, info = self.sim.step(peer)
         self._raw = raw
-        out = self._info(bool(info["is_success"]))
-        out["action_clipped"] = bool(np.any(clipped != action))
-        return self._obs(raw), reward, terminated, truncated, out
+        return raw, reward, terminated, truncated, bool(info["is_success"])
 
     def render(self) -> np.ndarray:
         self.sim.render_mode = "rgb_array"
         return self.sim.render()
 
-    def close(self) -> None:
-        self.sim.close()
+    @property
+    def wall_ids(self) -> tuple[int, int]:
+        return self.sim.wall_body, self.sim.wall_geom
+
+    @property
+    def wall_bottom(self) -> float:
+        return self.table_height
 
     @property
     def table_height(self) -> float:
@@ -177,19 +150,12 @@ class FetchPickPlaceEnv(gym.Env):
     def goal_pos(self) -> np.ndarray:
         return np.asarray(self._raw["desired_goal"], np.float64)
 
-    def touching_wall(self) -> bool:
-        return self.task == "test" and hidden_wall.touching(self.sim.data, self.sim.wall_geom)
-
-    @staticmethod
-    def _obs(raw: dict) -> dict:
+    def _obs(self, raw: dict) -> dict:
         o = raw["observation"]
         # gripper position, finger joints, gripper velocity, finger velocities | block position, rotation, goal
         agent = np.concatenate([o[0:3], o[9:11], o[20:23], o[23:25]]).astype(np.float32)
         env = np.concatenate([o[3:6], o[11:14], raw["desired_goal"]]).astype(np.float32)
         return {"agent_pos": agent, "environment_state": env}
-
-    def _info(self, success: bool) -> dict:
-        return {"is_success": success, "failure": self.touching_wall()}
 
 
 class FetchExpert:

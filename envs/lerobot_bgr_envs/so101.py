@@ -25,14 +25,12 @@ fail and others work, as CaddyGrasp's blocked handles (a slippery or heavy block
 
 from __future__ import annotations
 
-import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces
 
 from lerobot_bgr_envs import hidden_wall
+from lerobot_bgr_envs.walled_peer import TASKS, WalledPeerEnv  # noqa: F401 (TASKS: configs.py reads module.TASKS)
 
-TASKS = ("train", "test")
 ENV_STATE_DIM = 6  # block position, goal position
 MAX_DELTA = 0.025  # metres per step (the peer's DEFAULT_ACTION_SCALE at full command)
 # the wall: halfway from block to goal, across the carry line; 1 cm thick, 8 cm wide, up to 12 cm above the
@@ -56,31 +54,26 @@ def _peer():
     return SO101PickPlaceGymEnv
 
 
-class SO101PickPlaceEnv(gym.Env):
+class SO101PickPlaceEnv(WalledPeerEnv):
     """``task``: ``train`` (the peer's scene) or ``test`` (with the hidden wall). State observations only."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    TASKS = TASKS
+    NAME = "bgr_so101"
+    TASK_DESCRIPTION = "pick up the cube and place it on the goal"
+    ACTION_NAMES = "[dx, dy, dz, grasp]"
+    MAX_DELTA = MAX_DELTA
+    GRIP_RANGE = (0.0, 1.0)  # 1 = open, 0 = closed
+    AGENT_DIM = 17
+    ENV_STATE_DIM = ENV_STATE_DIM
+    MIN_CARRY = MIN_CARRY
+    WALL_HALF_SIZE = WALL_HALF_SIZE
+    WALL_AT = WALL_AT
 
-    def __init__(self, task: str = "train", obs_type: str = "state", image_size: int = 84) -> None:
-        if task not in TASKS:
-            raise ValueError(f"unknown bgr_so101 task {task!r}; expected one of {TASKS}")
-        if obs_type != "state":
-            raise ValueError(f"bgr_so101 supports obs_type 'state' only, got {obs_type!r}")
-        self.task, self.obs_type = task, obs_type
-        self.task_description = "pick up the cube and place it on the goal"
-        self.render_mode = "rgb_array"
+    def _make_sim(self, task: str):
         self.sim = _peer()(random_block_position=True, action_scale=1.0)
         if task == "test":
             self._add_wall()
-        low = np.array([-MAX_DELTA] * 3 + [0.0], np.float32)
-        self.action_space = spaces.Box(low, -low + np.array([0, 0, 0, 1], np.float32), dtype=np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "agent_pos": spaces.Box(-np.inf, np.inf, (17,), np.float32),
-                "environment_state": spaces.Box(-np.inf, np.inf, (ENV_STATE_DIM,), np.float32),
-            }
-        )
+        return self.sim
 
     def _add_wall(self) -> None:
         """The peer's scene recompiled with the hidden wall, swapped in for its model."""
@@ -93,45 +86,18 @@ class SO101PickPlaceEnv(gym.Env):
         new.opt.timestep = self.sim.model.opt.timestep
         self.sim._model, self.sim._data = new, mujoco.MjData(new)
 
-    # ------------------------------------------------------------------------------------------ gym
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        # seedless resets (vector autoresets) continue the peer's own stream; it was seeded by the first reset
-        obs, _ = self.sim.reset(seed=seed)
-        for _ in range(1000):  # redraw (from the same stream) until block and goal are MIN_CARRY apart
-            if np.linalg.norm(self.goal_pos[:2] - self.block_pos[:2]) >= MIN_CARRY:
-                break
-            obs, _ = self.sim.reset()
-        if self.task == "test":
-            hidden_wall.place(
-                self.sim.model,
-                self.sim.data,
-                self._wall_body,
-                self.block_pos[:2],
-                self.goal_pos[:2],
-                self.rest_height - 0.01,
-                WALL_HALF_SIZE,
-                WALL_AT,
-            )
-        return self._obs(obs), self._info(False)
+    def _peer_step(self, action: np.ndarray):
+        obs, reward, terminated, truncated, info = self.sim.step(action)
+        return obs, reward, terminated, truncated, bool(info["succeed"])
 
-    def step(self, action):
-        action = np.asarray(action, np.float32)
-        if action.shape != (4,):
-            raise ValueError(f"bgr_so101 actions are [dx, dy, dz, grasp], got shape {action.shape}")
-        clipped = np.clip(action, self.action_space.low, self.action_space.high)
-        obs, reward, terminated, truncated, info = self.sim.step(clipped)
-        out = self._info(bool(info["succeed"]))
-        out["action_clipped"] = bool(np.any(clipped != action))
-        return self._obs(obs), reward, terminated, truncated, out
+    @property
+    def wall_ids(self) -> tuple[int, int]:
+        return self._wall_body, self._wall_geom
 
-    def render(self) -> np.ndarray:
-        return self.sim.render()
+    @property
+    def wall_bottom(self) -> float:
+        return self.rest_height - 0.01
 
-    def close(self) -> None:
-        self.sim.close()
-
-    # ------------------------------------------------------------------------------------- helpers
     @property
     def ik_point_pos(self) -> np.ndarray:
         return np.asarray(self.sim.ik_point_pos, np.float32)
@@ -149,16 +115,12 @@ class SO101PickPlaceEnv(gym.Env):
     def goal_pos(self) -> np.ndarray:
         return np.asarray(self.sim.goal_pos, np.float64)
 
-    def touching_wall(self) -> bool:
-        return self.task == "test" and hidden_wall.touching(self.sim.data, self._wall_geom)
-
     def _obs(self, obs: dict) -> dict:
         agent = np.concatenate([self.ik_point_pos, obs["agent_pos"]]).astype(np.float32)
         return {"agent_pos": agent, "environment_state": obs["environment_state"].astype(np.float32)}
 
     def _info(self, success: bool) -> dict:
-        # "failure": the attempt is against the hidden wall (evaluate() measures detection delay from it)
-        return {"is_success": success, "succeed": success, "failure": self.touching_wall()}
+        return super()._info(success) | {"succeed": success}  # the peer's own key, kept for its tools
 
 
 class SO101Expert:
