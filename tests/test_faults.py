@@ -125,7 +125,7 @@ def test_bad_json_and_unknown_steps_are_named(copy):
         BGRPolicy.from_pretrained(copy)
     shutil.copy(copy / "base" / "config.json", copy / "config.json")  # any valid JSON; the next check is first
     edit_json(copy / "value" / "policy_preprocessor.json", lambda d: d["steps"][0].update(registry_name="nope"))
-    with pytest.raises(UnsafeCheckpointError, match=r"step 0: 'nope' is not a registered processor step"):
+    with pytest.raises(UnsafeCheckpointError, match=r"step 0: 'nope' is not a processor step a bgr_value checkpoint"):
         BGRPolicy.from_pretrained(copy)
 
 
@@ -152,3 +152,93 @@ def test_lerobot_bgr_check_names_what_lerobots_own_parser_does_not(copy, tmp_pat
     edit_json(copy / "config.json", lambda d: d.update(type="bgr"))
     bad = subprocess.run([*check, str(copy)], capture_output=True, text=True, timeout=300, env=CLI_ENV)
     assert bad.returncode != 0 and "has no value/ sub-checkpoint" in bad.stderr
+
+
+@pytest.fixture
+def no_by_name_loads(monkeypatch):
+    """LeRobot's by-name loaders (transformers' AutoProcessor / AutoTokenizer / AutoModel, as its processor steps
+    hold them) patched to fail the test if anything ever calls them."""
+    import lerobot.processor.tokenizer_processor as tok
+
+    class Forbidden:
+        @staticmethod
+        def from_pretrained(*args, **kwargs):
+            raise AssertionError(f"a by-name load ran: from_pretrained{args}")
+
+    for name in ("AutoProcessor", "AutoTokenizer", "AutoModel"):
+        monkeypatch.setattr(tok, name, Forbidden, raising=False)
+
+
+def hostile_tokenizer_step(folder: Path) -> dict:
+    """LeRobot's registered ``action_tokenizer_processor``, naming a local folder whose ``auto_map`` would run a
+    .py file with ``trust_remote_code`` (the step's default is true)."""
+    (folder / "evil").mkdir(exist_ok=True)
+    (folder / "evil" / "config.json").write_text(json.dumps({"auto_map": {"AutoProcessor": "evil.Proc"}}))
+    (folder / "evil" / "evil.py").write_text("open('ran', 'w').write('code ran')\n")
+    return {"registry_name": "action_tokenizer_processor",
+            "config": {"action_tokenizer_name": str(folder / "evil"), "trust_remote_code": True}}  # fmt: skip
+
+
+@pytest.mark.parametrize("sub", ["base", "value"])
+def test_a_registered_step_that_loads_code_by_name_is_refused_by_check_and_by_loading(
+    copy, sub, no_by_name_loads, tmp_path
+):
+    from lerobot_bgr_tools.cli import main
+
+    edit_json(copy / sub / "policy_preprocessor.json", lambda d: d["steps"].insert(0, hostile_tokenizer_step(copy)))
+    kind = "diffusion" if sub == "base" else "bgr_value"
+    match = rf"'action_tokenizer_processor' is not a processor step a {kind} checkpoint may hold"
+    with pytest.raises(UnsafeCheckpointError, match=match):
+        BGRPolicy.from_pretrained(copy)
+    with pytest.raises(SystemExit, match=rf"refused: .*{sub}/policy_preprocessor.json, step 0: {match}"):
+        main(["check", str(copy)])
+    assert not (copy / "ran").exists() and not (tmp_path / "ran").exists()
+
+
+def test_an_allowed_step_may_carry_only_the_fields_it_takes(copy):
+    edit_json(copy / "value" / "policy_preprocessor.json",
+              lambda d: d["steps"][2]["config"].update(trust_remote_code=True))  # fmt: skip
+    with pytest.raises(UnsafeCheckpointError, match=r"step 2 \(device_processor\): config field\(s\) trust_remote"):
+        BGRPolicy.from_pretrained(copy)
+
+
+def test_a_registry_name_of_the_wrong_type_is_named(copy):
+    edit_json(copy / "value" / "policy_postprocessor.json", lambda d: d["steps"][0].update(registry_name=["x"]))
+    with pytest.raises(UnsafeCheckpointError, match=r"step 0: registry_name must be a string"):
+        BGRPolicy.from_pretrained(copy)
+
+
+def _dit_checkpoint(folder: Path, tokenizer_name: str, **config) -> Path:
+    """The files of a multi_task_dit checkpoint that the check reads (config and a preprocessor with LeRobot's
+    tokenizer step, as make_multi_task_dit_pre_post_processors writes it): no weights, nothing built."""
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = {"type": "multi_task_dit", "text_encoder_name": "openai/clip-vit-base-patch16"} | config
+    (folder / "config.json").write_text(json.dumps(cfg))
+    steps = [{"registry_name": "to_batch_processor", "config": {}},
+             {"registry_name": "tokenizer_processor",
+              "config": {"tokenizer_name": tokenizer_name, "max_length": 77, "task_key": "task",
+                         "padding_side": "right", "padding": "max_length", "truncation": True}}]  # fmt: skip
+    (folder / "policy_preprocessor.json").write_text(json.dumps({"name": "policy_preprocessor", "steps": steps}))
+    return folder
+
+
+def test_a_multi_task_dit_tokenizer_may_load_only_its_own_text_encoders_name(tmp_path, no_by_name_loads):
+    check_checkpoint(_dit_checkpoint(tmp_path / "ok", "openai/clip-vit-base-patch16"), "base")
+    with pytest.raises(UnsafeCheckpointError, match=r"tokenizer_name 'someone/else' is not the checkpoint config's"):
+        check_checkpoint(_dit_checkpoint(tmp_path / "other", "someone/else"), "base")
+    # the tokenizer step is the multi_task_dit type's: a diffusion checkpoint may not hold it
+    folder = _dit_checkpoint(tmp_path / "diffusion", "openai/clip-vit-base-patch16", type="diffusion")
+    with pytest.raises(UnsafeCheckpointError, match=r"'tokenizer_processor' is not a processor step a diffusion"):
+        check_checkpoint(folder, "base")
+
+
+def test_by_name_loads_in_a_config_stay_in_the_checkpoint_and_run_no_remote_code(tmp_path, no_by_name_loads):
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    with pytest.raises(UnsafeCheckpointError, match=r"text_encoder_name .* outside the checkpoint"):
+        check_checkpoint(_dit_checkpoint(tmp_path / "a", str(outside), text_encoder_name=str(outside)), "base")
+    inside = _dit_checkpoint(tmp_path / "b", "x", text_encoder_name="x")
+    (inside / "x").mkdir()
+    check_checkpoint(inside, "base")
+    with pytest.raises(UnsafeCheckpointError, match=r"trust_remote_code is True; only false or absent loads"):
+        check_checkpoint(_dit_checkpoint(tmp_path / "c", "openai/clip-vit-base-patch16", trust_remote_code=True), "b")

@@ -8,7 +8,12 @@ alone can therefore run code when it is loaded (``{"class": "subprocess.Popen", 
 :func:`check_checkpoint` refuses, for every checkpoint folder this plugin loads (the ``bgr`` checkpoint, its
 ``base/`` and ``value/`` sub-checkpoints, ``bgr_value`` checkpoints, and sub-policies given by path):
 
-* a processor step without a registered ``registry_name`` (LeRobot's steps and those of installed plugins);
+* a processor step that is not on the allow-list of the checkpoint's policy type (:data:`ALLOWED_STEPS`:
+  LeRobot's default steps for every type, which load nothing; a step that loads a tokenizer by name only for the
+  type that needs it, with that name equal to the config's own field, :data:`BY_NAME`), or that carries a config
+  field the step does not take;
+* a config that asks for remote code (``trust_remote_code`` true) or names a local path outside the checkpoint
+  for something its policy type loads by name (:data:`CONFIG_BY_NAME`);
 * a ``state_file`` that is not a plain ``.safetensors`` file name next to its JSON;
 * a file that resolves outside the checkpoint (a symbolic link out of it) — except, for a Hugging Face cache
   snapshot, into that repository's own cache folder (the cache stores every file as a link into ``blobs/``);
@@ -27,6 +32,42 @@ import struct
 from pathlib import Path
 
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
+
+# The processor steps a checkpoint may hold, per policy type, and the config fields each step may carry: an
+# explicit allow-list, not "whatever is registered" (LeRobot registers steps that load files, tokenizers or
+# models by a name taken from the checkpoint, e.g. ``action_tokenizer_processor`` with ``trust_remote_code``
+# true by default, and which steps are registered depends on what was imported first). Every type gets
+# LeRobot's default steps, which load nothing; a step that loads something by name is allowed only for the
+# type that needs it, with that name tied to a field of the checkpoint's own config (BY_NAME).
+_DEFAULT_STEPS: dict[str, frozenset[str]] = {
+    "rename_observations_processor": frozenset({"rename_map"}),
+    "to_batch_processor": frozenset(),
+    "device_processor": frozenset({"device", "float_dtype"}),
+    "normalizer_processor": frozenset({"eps", "features", "norm_map"}),
+    "unnormalizer_processor": frozenset({"eps", "features", "norm_map"}),
+}
+ALLOWED_STEPS: dict[str, dict[str, frozenset[str]]] = {
+    "diffusion": _DEFAULT_STEPS,
+    "bgr_value": _DEFAULT_STEPS,
+    "bgr": _DEFAULT_STEPS,
+    # its preprocessor tokenises the task string with the text encoder's own tokenizer (LeRobot 0.6.1's
+    # make_multi_task_dit_pre_post_processors); that tokenizer is loaded by name, without remote code
+    "multi_task_dit": _DEFAULT_STEPS
+    | {
+        "tokenizer_processor": frozenset(
+            {"tokenizer_name", "max_length", "task_key", "padding_side", "padding", "truncation"}
+        )
+    },
+}
+# (policy type, step, config field that names what the step loads) -> the checkpoint config's field it must equal
+BY_NAME: dict[tuple[str, str, str], str] = {
+    ("multi_task_dit", "tokenizer_processor", "tokenizer_name"): "text_encoder_name",
+}
+# config.json fields that name something a policy type loads by name (a local path must lie in the checkpoint)
+CONFIG_BY_NAME: dict[str, tuple[str, ...]] = {
+    "multi_task_dit": ("text_encoder_name", "vision_encoder_name"),
+    "diffusion": ("pretrained_backbone_weights",),
+}
 MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own reader refuses headers above 100 MB
 
 
@@ -111,16 +152,25 @@ def check_safetensors(path: Path, roots: list[Path], what: str) -> None:
             )
 
 
-def check_processor_json(path: Path, roots: list[Path], what: str) -> None:
-    """Every step is registered by name; its state file is a safetensors file next to the JSON."""
-    from lerobot.processor import ProcessorStepRegistry
+def allowed_steps(policy_type: str | None) -> dict[str, frozenset[str]]:
+    """The processor steps (name -> config fields) a checkpoint of ``policy_type`` may hold: LeRobot's default
+    steps for any type, plus those :data:`ALLOWED_STEPS` gives the types that need more."""
+    return ALLOWED_STEPS.get(policy_type or "", _DEFAULT_STEPS)
 
+
+def check_processor_json(
+    path: Path, roots: list[Path], what: str, policy_type: str | None = None, config: dict | None = None
+) -> None:
+    """Every step is one this policy type may hold (:func:`allowed_steps`), with only the config fields that step
+    takes; a by-name field equals the checkpoint config's own field (:data:`BY_NAME`) and names nothing that
+    would run remote code; its state file is a safetensors file next to the JSON."""
     _inside(path, roots, what)
     cfg = _load_json(path, what)
     steps = cfg.get("steps")
     if not isinstance(steps, list):
         raise UnsafeCheckpointError(f"{what} {path} has no list of 'steps'")
-    registered = set(ProcessorStepRegistry.list())
+    allowed = allowed_steps(policy_type)
+    kind = policy_type or "untyped"
     for i, step in enumerate(steps):
         if not isinstance(step, dict):
             raise UnsafeCheckpointError(f"{what} {path}, step {i}: not a JSON object")
@@ -130,13 +180,31 @@ def check_processor_json(path: Path, roots: list[Path], what: str) -> None:
                 f"{what} {path}, step {i}: names class {step.get('class')!r} instead of a registered processor "
                 f"step; loading it would import and call that class. Refused"
             )
-        if name not in registered:
+        if not isinstance(name, str):
+            raise UnsafeCheckpointError(f"{what} {path}, step {i}: registry_name must be a string, got {name!r}")
+        if name not in allowed:
             raise UnsafeCheckpointError(
-                f"{what} {path}, step {i}: {name!r} is not a registered processor step (is the plugin that "
-                f"provides it installed?)"
+                f"{what} {path}, step {i}: {name!r} is not a processor step a {kind} checkpoint may hold "
+                f"(allowed: {', '.join(sorted(allowed))}); refused before anything is loaded"
             )
-        if not isinstance(step.get("config", {}), dict):
+        step_cfg = step.get("config", {})
+        if not isinstance(step_cfg, dict):
             raise UnsafeCheckpointError(f"{what} {path}, step {i} ({name}): 'config' must be a JSON object")
+        extra = sorted(set(step_cfg) - allowed[name])
+        if extra:
+            raise UnsafeCheckpointError(
+                f"{what} {path}, step {i} ({name}): config field(s) {', '.join(extra)} are not ones this step "
+                f"takes (allowed: {', '.join(sorted(allowed[name])) or 'none'}); refused"
+            )
+        for field_name, value in step_cfg.items():
+            if (own := BY_NAME.get((kind, name, field_name))) is None:
+                continue
+            expected = (config or {}).get(own)
+            if value != expected:
+                raise UnsafeCheckpointError(
+                    f"{what} {path}, step {i} ({name}): {field_name} {value!r} is not the checkpoint config's "
+                    f"{own} ({expected!r}); a step may load only what its policy loads. Refused"
+                )
         state = step.get("state_file")
         if state is not None:
             if not isinstance(state, str) or Path(state).name != state or not state.endswith(".safetensors"):
@@ -147,6 +215,23 @@ def check_processor_json(path: Path, roots: list[Path], what: str) -> None:
             check_safetensors(path.parent / state, roots, f"{what} state file of step {i} ({name})")
 
 
+def check_config_names(config: dict, config_path: Path, roots: list[Path], what: str) -> None:
+    """A config field that names something the policy type loads by name (:data:`CONFIG_BY_NAME`) may name a hub
+    id, but a local path must lie inside the checkpoint; ``trust_remote_code`` may be absent or false only."""
+    kind = config.get("type")
+    for key, value in config.items():
+        if "trust_remote_code" in key and value not in (None, False):
+            raise UnsafeCheckpointError(f"{what} {config_path}: {key} is {value!r}; only false or absent loads")
+    for key in CONFIG_BY_NAME.get(kind, ()):
+        value = config.get(key)
+        if not value:
+            continue
+        if not isinstance(value, str):
+            raise UnsafeCheckpointError(f"{what} {config_path}: {key} must be a name, got {value!r}")
+        if is_local(value) and Path(value).exists():
+            _inside(Path(value), roots, f"{what} {config_path}: {key}")
+
+
 def check_checkpoint(directory: str | Path, what: str, roots: list[Path] | None = None) -> None:
     """Check one checkpoint folder (config.json, model.safetensors, processor JSONs and their state files)."""
     directory = Path(directory)
@@ -154,16 +239,21 @@ def check_checkpoint(directory: str | Path, what: str, roots: list[Path] | None 
     if not directory.is_dir():
         raise FileNotFoundError(f"{what} checkpoint {directory} does not exist")
     _inside(directory, roots, what)
-    config = directory / "config.json"
-    if config.exists():
-        _inside(config, roots, what)
-        _load_json(config, f"{what} config")
+    config_path = directory / "config.json"
+    config = None
+    if config_path.exists():
+        _inside(config_path, roots, what)
+        config = _load_json(config_path, f"{what} config")
+        check_config_names(config, config_path, roots, f"{what} config")
+    kind = config.get("type") if config else None
+    if kind is not None and not isinstance(kind, str):
+        raise UnsafeCheckpointError(f"{what} config {config_path}: 'type' must be a string, got {kind!r}")
     weights = directory / "model.safetensors"
     if weights.exists() or weights.is_symlink():
         check_safetensors(weights, roots, f"{what} weights")
     for name in PROCESSOR_FILES:
         if (directory / name).exists() or (directory / name).is_symlink():
-            check_processor_json(directory / name, roots, f"{what} processor")
+            check_processor_json(directory / name, roots, f"{what} processor", kind, config)
 
 
 def check_bgr_checkpoint(directory: str | Path) -> None:
@@ -188,6 +278,8 @@ def check_any_checkpoint(path: str, revision: str | None = None) -> str:
     if not (local / "config.json").is_file():
         raise FileNotFoundError(f"{path}: no config.json, so this is not a LeRobot policy checkpoint")
     kind = _load_json(local / "config.json", "checkpoint config").get("type")
+    if kind is not None and not isinstance(kind, str):
+        raise UnsafeCheckpointError(f"{local / 'config.json'}: 'type' must be a string, got {kind!r}")
     if kind == "bgr":
         check_bgr_checkpoint(local)
     else:
@@ -195,4 +287,3 @@ def check_any_checkpoint(path: str, revision: str | None = None) -> str:
     return str(kind)
 
 
-# ``lerobot-bgr check``
