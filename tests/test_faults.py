@@ -242,3 +242,57 @@ def test_by_name_loads_in_a_config_stay_in_the_checkpoint_and_run_no_remote_code
     check_checkpoint(inside, "base")
     with pytest.raises(UnsafeCheckpointError, match=r"trust_remote_code is True; only false or absent loads"):
         check_checkpoint(_dit_checkpoint(tmp_path / "c", "openai/clip-vit-base-patch16", trust_remote_code=True), "b")
+
+
+def _tensors_file(path: Path, header: dict, data: bytes) -> Path:
+    raw = json.dumps(header).encode()
+    path.write_bytes(len(raw).to_bytes(8, "little") + raw + data)
+    return path
+
+
+@pytest.mark.parametrize(
+    "header,data,match",
+    [
+        ({"w": {"dtype": "F32", "shape": [3], "data_offsets": [0, 8]}}, bytes(8), r"needs 12 bytes, its offsets"),
+        ({"w": {"dtype": "F32", "shape": [2], "data_offsets": [0, 8]}}, bytes(12), r"4 bytes past the last tensor"),
+        ({"a": {"dtype": "F32", "shape": [2], "data_offsets": [0, 8]},
+          "b": {"dtype": "F32", "shape": [2], "data_offsets": [4, 12]}}, bytes(12), r"'b' starts at byte 4, not where"),
+        ({"w": {"dtype": "Q4", "shape": [2], "data_offsets": [0, 8]}}, bytes(8), r"dtype 'Q4'"),
+    ],
+)  # fmt: skip
+def test_a_safetensors_header_must_match_its_file(tmp_path, header, data, match):
+    from lerobot_policy_bgr.checkpoint_safety import check_safetensors
+
+    path = _tensors_file(tmp_path / "model.safetensors", header, data)
+    with pytest.raises(UnsafeCheckpointError, match=match):
+        check_safetensors(path, [tmp_path], "weights")
+
+
+@pytest.mark.parametrize("dtype", ["F32", "F16", "BF16"])
+def test_non_finite_weights_are_named_with_their_tensor(tmp_path, dtype):
+    import torch
+    from safetensors.torch import save_file
+
+    from lerobot_policy_bgr.checkpoint_safety import check_safetensors
+
+    torch_dtype = {"F32": torch.float32, "F16": torch.float16, "BF16": torch.bfloat16}[dtype]
+    good = {"a": torch.ones(4, dtype=torch_dtype), "steps": torch.arange(3)}
+    save_file(good, tmp_path / "ok.safetensors")
+    check_safetensors(tmp_path / "ok.safetensors", [tmp_path], "weights")
+    for bad in (float("nan"), float("inf")):
+        w = torch.ones(4, dtype=torch_dtype)
+        w[2] = bad
+        save_file({"a": torch.ones(2, dtype=torch_dtype), "b": w}, tmp_path / "bad.safetensors")
+        with pytest.raises(UnsafeCheckpointError, match=r"tensor 'b' holds NaN or infinite values"):
+            check_safetensors(tmp_path / "bad.safetensors", [tmp_path], "weights")
+
+
+def test_nan_weights_in_a_sub_checkpoint_are_refused_at_load(copy):
+    from safetensors.torch import load_file, save_file
+
+    weights = load_file(copy / "value" / "model.safetensors")
+    name = next(iter(weights))
+    weights[name] = weights[name].float().fill_(float("nan")).to(weights[name].dtype)
+    save_file(weights, copy / "value" / "model.safetensors")
+    with pytest.raises(UnsafeCheckpointError, match=rf"bgr value weights .*: tensor '{name}' holds NaN"):
+        BGRPolicy.from_pretrained(copy)

@@ -17,7 +17,9 @@ alone can therefore run code when it is loaded (``{"class": "subprocess.Popen", 
 * a ``state_file`` that is not a plain ``.safetensors`` file name next to its JSON;
 * a file that resolves outside the checkpoint (a symbolic link out of it) — except, for a Hugging Face cache
   snapshot, into that repository's own cache folder (the cache stores every file as a link into ``blobs/``);
-* a safetensors file whose header is malformed, oversized or points past the end of the file (truncated);
+* a safetensors file whose header is malformed, oversized or points past the end of the file (truncated), whose
+  tensors' offsets do not match their shapes and dtypes or leave gaps, overlaps or bytes past the last tensor, or
+  whose float tensors hold NaN or infinite values;
 * a JSON file that does not parse.
 
 Each refusal names the file, the step where there is one, and why. What it does not cover: a plain LeRobot
@@ -28,6 +30,7 @@ LeRobot's loader unchecked.
 from __future__ import annotations
 
 import json
+import math
 import struct
 from pathlib import Path
 
@@ -142,6 +145,7 @@ def check_safetensors(path: Path, roots: list[Path], what: str) -> None:
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise UnsafeCheckpointError(f"{what} {path} has a malformed safetensors header: {e}") from e
     data_bytes = size - 8 - n
+    spans = []
     for name, entry in header.items():
         if name == "__metadata__":
             continue
@@ -150,6 +154,51 @@ def check_safetensors(path: Path, roots: list[Path], what: str) -> None:
             raise UnsafeCheckpointError(
                 f"{what} {path}: tensor {name!r} lies outside the file's {data_bytes} data bytes (truncated?)"
             )
+        dtype, shape = entry.get("dtype"), entry.get("shape")
+        if dtype not in DTYPE_BYTES or not (isinstance(shape, list) and all(isinstance(d, int) and d >= 0
+                                                                            for d in shape)):  # fmt: skip
+            raise UnsafeCheckpointError(f"{what} {path}: tensor {name!r} has dtype {dtype!r} / shape {shape!r}")
+        expected = DTYPE_BYTES[dtype] * math.prod(shape)
+        if offsets[1] - offsets[0] != expected:
+            raise UnsafeCheckpointError(
+                f"{what} {path}: tensor {name!r} ({dtype} {shape}) needs {expected} bytes, its offsets hold "
+                f"{offsets[1] - offsets[0]}"
+            )
+        spans.append((offsets[0], offsets[1], name, dtype))
+    spans.sort()
+    end = 0
+    for start, stop, name, _ in spans:
+        if start != end:
+            raise UnsafeCheckpointError(
+                f"{what} {path}: tensor {name!r} starts at byte {start}, not where the one before ended ({end}): "
+                f"overlapping or a gap"
+            )
+        end = stop
+    if end != data_bytes:
+        raise UnsafeCheckpointError(f"{what} {path}: {data_bytes - end} bytes past the last tensor's data")
+    _check_finite(real, 8 + n, spans, f"{what} {path}")
+
+
+# safetensors dtypes and their sizes in bytes
+DTYPE_BYTES = {"BOOL": 1, "U8": 1, "I8": 1, "F8_E4M3": 1, "F8_E5M2": 1, "I16": 2, "U16": 2, "F16": 2, "BF16": 2,
+               "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8}  # fmt: skip
+
+
+def _check_finite(path: Path, data_start: int, spans: list, what: str) -> None:
+    """Every float tensor holds finite numbers only (NaN or inf weights come from a training that diverged)."""
+    import numpy as np
+
+    floats = {"F16": np.float16, "F32": np.float32, "F64": np.float64}
+    for start, stop, name, dtype in spans:
+        if stop == start or dtype not in (*floats, "BF16"):
+            continue
+        raw = np.memmap(path, dtype=np.uint8, mode="r", offset=data_start + start, shape=(stop - start,))
+        if dtype == "BF16":  # no numpy bfloat16: its exponent bits all set means inf or NaN
+            bad = ((raw.view(np.uint16) & 0x7F80) == 0x7F80).any()
+        else:
+            bad = not np.isfinite(raw.view(floats[dtype])).all()
+        if bad:
+            raise UnsafeCheckpointError(f"{what}: tensor {name!r} holds NaN or infinite values")
 
 
 def allowed_steps(policy_type: str | None) -> dict[str, frozenset[str]]:
