@@ -254,3 +254,44 @@ def test_lerobots_torchcodec_probe_is_quiet_only_inside_the_block(caplog):
     if outside == "pyav":  # torchcodec missing or (this machine) installed but unloadable: LeRobot says so
         assert loud and "torchcodec" in loud[0].getMessage()
     logging.getLogger(name).setLevel(before)
+
+
+def test_a_writable_root_under_a_read_only_parent_is_refused_for_its_shards(tmp_path, monkeypatch):
+    """The shards go next to --root: a root that takes files in a parent that does not is refused up front."""
+    import tempfile
+
+    from lerobot_bgr_tools import cli
+
+    real_mkstemp = tempfile.mkstemp
+    parent = tmp_path / "ro"
+    root = parent / "demos"
+    root.mkdir(parents=True)
+
+    def mkstemp(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir).resolve() == parent.resolve():
+            raise OSError(30, "Read-only file system", str(dir))
+        return real_mkstemp(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    import lerobot_bgr_tools.collect as collect
+
+    monkeypatch.setattr(collect, "spawn_pool", lambda *a, **k: pytest.fail("collection started"))
+    with pytest.raises(SystemExit, match=rf"{parent} is not writable \(the shards go there\)"):
+        cli.main(["collect", "--env", "bgr_point", "--episodes", "2", "--root", str(root), "--repo-id", "local/p"])
+    assert sorted(p.name for p in parent.iterdir()) == ["demos"]
+
+
+@pytest.mark.parametrize("root,task,match", [
+    (".", "train", r"--root \. names no folder of its own"),
+    ("demos", "trian", r"--task 'trian' is not a variant of bgr_point \(it has: train, test\)"),
+])  # fmt: skip
+def test_a_root_without_a_name_and_a_misspelt_task_are_refused_before_anything_is_written(
+    tmp_path, monkeypatch, root, task, match
+):
+    from lerobot_bgr_tools import cli
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit, match=match):
+        cli.main(["collect", "--env", "bgr_point", "--task", task, "--episodes", "2", "--root", root,
+                  "--repo-id", "local/p"])  # fmt: skip
+    assert not list(tmp_path.iterdir()) and not list(tmp_path.parent.glob("*.shards"))

@@ -12,6 +12,7 @@ first ``--episodes`` kept seeds, in seed order, are aggregated into ``--root`` w
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import shutil
@@ -195,9 +196,12 @@ def _check_root(root: Path, shards: Path, options: dict) -> dict | None:
                 f"{shards} holds an unfinished collection made with other options ({'; '.join(diff)}); rerun with "
                 f"those options, or remove it"
             )
-    parent = root if root.exists() else next(p for p in root.parents if p.exists())
-    if not is_writable(parent):
-        raise SystemExit(f"--root {root}: {parent} is not writable")
+    # the dataset goes into --root and the shards next to it: both places must take files
+    for where in (root, shards):
+        parent = where if where.exists() else next(p for p in where.parents if p.exists())
+        if not is_writable(parent):
+            what = "shards" if where == shards else "dataset"
+            raise SystemExit(f"--root {root}: {parent} is not writable (the {what} go there)")
     return None
 
 
@@ -247,6 +251,15 @@ def collect(req: CollectRequest) -> dict:
     """
     if req.episodes < 1 or req.workers < 1:
         raise SystemExit("--episodes and --workers must be >= 1")
+    if not req.root.name or req.root.name == "..":
+        raise SystemExit(
+            f"--root {req.root} names no folder of its own (the shards go next to it): give the dataset's folder, "
+            f"e.g. --root data/{req.env}"
+        )
+    env_cls = load_object(TASKS[req.env].env_class)  # its variants: the class's TASKS, or its module's
+    variants = getattr(env_cls, "TASKS", None) or getattr(importlib.import_module(env_cls.__module__), "TASKS", None)
+    if variants is not None and req.task not in variants:
+        raise SystemExit(f"--task {req.task!r} is not a variant of {req.env} (it has: {', '.join(variants)})")
     quiet_datasets()
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.aggregate import aggregate_datasets
