@@ -215,3 +215,16 @@ def test_learns_visible_progress_on_held_out_episodes(tmp_path):
     assert sorted(episodes) == [8, 9]
     for ev in episodes.values():
         assert rank_correlation(ev.expected, ev.true_progress) > 0.8
+
+
+def test_a_non_finite_input_stops_training_naming_its_episode_frame_and_key(dataset_root):
+    """NaN data must not train silently into a checkpoint of NaN weights: the loss names where it came from."""
+    policy, ds = make_head(dataset_root, value_inputs="state")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(4)])
+    loss, _ = policy.forward(batch)
+    assert torch.isfinite(loss)
+    batch["observation.state"][2, 0] = float("nan")
+    ep, frame = int(batch["episode_index"][2]), int(batch["frame_index"][2])
+    match = rf"non-finite loss at episode {ep}, frame {frame} .*: non-finite values in observation.state;"
+    with pytest.raises(FloatingPointError, match=match):
+        policy.forward(batch)

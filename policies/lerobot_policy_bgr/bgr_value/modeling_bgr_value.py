@@ -46,6 +46,25 @@ class CameraEncoder(nn.Module):
         return self.proj(self.pool(self.backbone(x)).flatten(1))
 
 
+def non_finite_message(batch: dict, per_item: Tensor) -> str:
+    """Why training stops at a non-finite loss: the first such item's episode and frame, and the inputs that are
+    not finite there (NaN data trains silently into a checkpoint of NaN weights otherwise)."""
+    i = int((~torch.isfinite(per_item)).nonzero()[0, 0])
+
+    def at(key):
+        v = batch.get(key)
+        return int(v.flatten()[i]) if isinstance(v, Tensor) and v.numel() > i else "?"
+
+    bad = sorted(
+        k for k, v in batch.items()
+        if isinstance(v, Tensor) and v.is_floating_point() and v.shape[:1] == per_item.shape[:1]
+        and not torch.isfinite(v[i]).all()
+    )  # fmt: skip
+    where = f"episode {at('episode_index')}, frame {at('frame_index')} (dataset index {at('index')})"
+    what = f"non-finite values in {', '.join(bad)}" if bad else "the inputs are finite: the head itself diverged"
+    return f"bgr_value: non-finite loss at {where}: {what}; fix the data (or lower the learning rate) and retrain"
+
+
 def episode_tables(dataset_meta, only: dict[int, bool] | None = None) -> tuple[Tensor, Tensor, dict[str, list[int]]]:
     """(first global index, length) per episode index, and the episode lengths of each task (of the episodes
     ``only`` maps to True, where given)."""
@@ -281,6 +300,8 @@ class BGRValuePolicy(PreTrainedPolicy):
             target = nn.functional.one_hot(progress_to_bin(progress, num_bins), num_bins).to(logits.dtype)
         logp = torch.log_softmax(logits, dim=-1)
         per_item = -(target * logp).sum(-1) * weight
+        if not torch.isfinite(per_item).all():
+            raise FloatingPointError(non_finite_message(batch, per_item))
         with torch.no_grad():
             p = logp.exp()
             mean = p @ bin_centers(num_bins, p.dtype, p.device)
