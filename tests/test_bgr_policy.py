@@ -565,3 +565,20 @@ def test_a_saved_open_loop_recovery_comes_back_as_the_retract_plan(ckpts, tmp_pa
     loaded = BGRPolicy.from_pretrained(tmp_path / "saved")
     assert loaded.config.recovery.mode == "open_loop" and loaded.config.config_version == 2
     assert isinstance(loaded.make_controller(1).recovery, RetractRecovery)
+
+
+def test_inputs_the_robot_does_not_give_are_named_before_the_first_step(ckpts):
+    """A state-only checkpoint on a robot without the privileged object state: the missing key and why, before
+    any step, instead of a bare KeyError."""
+    from lerobot.utils.constants import OBS_ENV_STATE
+
+    policy, pre, post = make_bgr(*ckpts, mode="bgr")
+    env = PointGoalsEnv(task="test")
+    obs, _ = env.reset(seed=0)
+    batch = pre({k: v for k, v in preprocess_observation({k: v[None] for k, v in obs.items()}).items()})
+    assert OBS_ENV_STATE in policy.base.config.input_features  # the point base reads the goals' positions
+    del batch[OBS_ENV_STATE]
+    with pytest.raises(ValueError, match=r"read \['observation.environment_state'\], which the robot or env does "
+                                         r"not give \(observation.environment_state is a simulator's privileged"):
+        policy.select_action(batch)
+    assert policy.telemetry == []  # nothing ran

@@ -154,3 +154,18 @@ def test_lerobot_record_with_the_scripted_expert_then_lerobot_train(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-4000:]
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
+
+
+@pytest.mark.parametrize("flag,message", [("--robot.task=nonexistent", "--robot.task='nonexistent': expected one of"),
+                                          ("--robot.image_size=-1", "--robot.image_size=-1: use 0")])  # fmt: skip
+def test_a_bad_robot_flag_reaches_lerobots_cli_with_its_own_message(tmp_path, flag, message):
+    """Through lerobot-record, as a user types it: the flag's own message, not draccus's "Couldn't instantiate"."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_record", "--robot.type=bgr_sim_franka", flag,
+           "--teleop.type=bgr_scripted_expert", "--dataset.repo_id=local/x", f"--dataset.root={tmp_path / 'x'}",
+           "--dataset.num_episodes=1", "--dataset.single_task=x", "--dataset.push_to_hub=false"]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode != 0 and message in res.stderr, res.stderr[-2000:]
+    assert "Couldn't instantiate" not in res.stderr and not (tmp_path / "x").exists()

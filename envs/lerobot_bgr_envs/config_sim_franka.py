@@ -40,8 +40,9 @@ class BGRSimFrankaConfig(RobotConfig):
     # LeRobot's datasets have no column for success (rollout keeps only .pos/.vel scalars), so it lives here
     events_path: Path | None = None
 
-    def __post_init__(self):
-        super().__post_init__()
+    def validate(self) -> None:
+        """Every check, each naming its flag. Called when the robot is built, not in ``__post_init__``: draccus
+        reports any ``__post_init__`` error only as "Couldn't instantiate class BGRSimFrankaConfig"."""
         if self.task not in SIM_TASKS:
             raise ValueError(f"--robot.task={self.task!r}: expected one of {SIM_TASKS}")
         if self.control not in ("ee", "joint"):

@@ -60,6 +60,7 @@ class BGRSimFranka(Robot):
     name = "bgr_sim_franka"
 
     def __init__(self, config: BGRSimFrankaConfig):
+        config.validate()  # here, so that a bad --robot.* flag reaches the CLI with its own message
         super().__init__(config)
         self.config = config
         self.env = None

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_PREFIX
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_PREFIX
 from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
@@ -378,6 +378,7 @@ class BGRPolicy(PreTrainedPolicy):
         batch = {k: v for k, v in batch.items() if k != ACTION}
         num_envs = next(v for k, v in batch.items() if k.startswith(OBS_PREFIX)).shape[0]
         if self._state is None or self._state.num_envs != num_envs:
+            self._check_inputs(batch)  # before the first step of a rollout: what the robot or env gives
             self._state = _RolloutState(self, num_envs)
         st, cfg = self._state, self.config
         self._check_finite(batch)
@@ -393,6 +394,27 @@ class BGRPolicy(PreTrainedPolicy):
         if self._rerun is not None or cfg.rerun:
             self._log_rerun(batch, probs, out)
         return out.actions.to(batch[cfg.action_space.state_key].device)
+
+    def _check_inputs(self, batch: dict[str, Tensor]) -> None:
+        """The observation keys the base, the value head and the action space read are all in ``batch``, else a
+        message naming the missing ones (a bare KeyError at the first step otherwise)."""
+        value_cfg = self.value.config
+        needed = {*self.base.config.input_features, *value_cfg.value_state_keys, *value_cfg.value_image_keys,
+                  self.config.action_space.state_key}  # fmt: skip
+        missing = sorted(needed - set(batch))
+        if not missing:
+            return
+        why = ""
+        if OBS_ENV_STATE in missing:
+            why = (
+                f" ({OBS_ENV_STATE} is a simulator's privileged object state: a policy that reads it runs in "
+                "simulation only; for a robot, train the base and the value head on cameras and proprio, e.g. "
+                "demos collected with --obs-type pixels_state)"
+            )
+        raise ValueError(
+            f"bgr's sub-policies read {missing}, which the robot or env does not give{why}; it gives "
+            f"{sorted(k for k in batch if k.startswith(OBS_PREFIX))}"
+        )
 
     def _write_telemetry(self, records: list[StepRecord]) -> None:
         if self._telemetry_file is None:
