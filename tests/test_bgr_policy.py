@@ -582,3 +582,24 @@ def test_inputs_the_robot_does_not_give_are_named_before_the_first_step(ckpts):
                                          r"not give \(observation.environment_state is a simulator's privileged"):
         policy.select_action(batch)
     assert policy.telemetry == []  # nothing ran
+
+
+def test_telemetry_in_memory_is_bounded_and_the_file_keeps_every_record(ckpts, tmp_path, caplog):
+    """A deployment that never resets (lerobot-rollout's base / sentry / highlight strategies) keeps at most
+    telemetry_max_records step records in memory, the newest; telemetry_path has them all."""
+    import logging
+
+    path = tmp_path / "bgr.jsonl"
+    policy, pre, post = make_bgr(*ckpts, mode="bgr", telemetry_max_records=5, telemetry_path=str(path))
+    env = PointGoalsEnv(task="test")
+    obs, _ = env.reset(seed=0)
+    with caplog.at_level(logging.WARNING):
+        for _ in range(12):
+            batch = pre(preprocess_observation({k: v[None] for k, v in obs.items()}))
+            action = post(policy.select_action(batch))
+            obs, *_ = env.step(action[0].numpy())
+    assert [r.step for r in policy.telemetry] == list(range(7, 12))
+    assert caplog.text.count("dropping the oldest") == 1
+    assert len(path.read_text().splitlines()) == 12
+    with pytest.raises(ValueError, match="telemetry_max_records must be >= 1"):
+        make_bgr(*ckpts, telemetry_max_records=0)

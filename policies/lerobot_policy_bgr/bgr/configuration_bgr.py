@@ -116,6 +116,10 @@ class BGRConfig(PreTrainedConfig):
     # recovery, chosen candidate) and the episode index (counted by reset()); for lerobot-rollout /
     # lerobot-record runs, whose datasets have no column for BGR's decisions. None: not written
     telemetry_path: str | None = None
+    # the step records kept in memory (policy.telemetry) per rollout: past this many the oldest are dropped, with
+    # a warning, so a deployment that never resets (lerobot-rollout's base / sentry / highlight strategies) stays
+    # bounded; telemetry_path keeps every record on disk
+    telemetry_max_records: int = 100_000
 
     optimizer_lr: float = 1e-4
     value_optimizer_lr: float = 3e-4
@@ -156,6 +160,8 @@ class BGRConfig(PreTrainedConfig):
             raise ValueError(f"bgr config_version {self.config_version} is not supported (this is {CONFIG_VERSION})")
         if self.mode not in MODES:
             raise ValueError(f"--policy.mode must be one of {MODES}, got {self.mode!r}")
+        if self.telemetry_max_records < 1:
+            raise ValueError(f"--policy.telemetry_max_records must be >= 1, got {self.telemetry_max_records}")
         if self.num_samples < 1:
             raise ValueError(f"--policy.num_samples must be >= 1, got {self.num_samples}")
         if self.k < 1:

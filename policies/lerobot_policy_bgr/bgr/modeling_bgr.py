@@ -32,6 +32,7 @@ class _RolloutState:
         self.n_obs = policy.base.config.n_obs_steps
         self.history: dict[str, Tensor] = {}
         self.records: list[StepRecord] = []
+        self.records_dropped = 0  # the oldest records dropped past telemetry_max_records
         self.value_probs: list[Tensor] = []  # [num_envs, B] per step, with ``record_values``
 
     @property
@@ -389,6 +390,14 @@ class BGRPolicy(PreTrainedPolicy):
         state = batch[cfg.action_space.state_key].cpu().float()
         out = st.loop.step(state, probs, self.sample_chunks)
         st.records.extend(out.records)
+        if (extra := len(st.records) - cfg.telemetry_max_records) > 0:
+            if not st.records_dropped:
+                logging.getLogger(__name__).warning(
+                    "bgr: more than %d step records in this rollout; dropping the oldest from policy.telemetry "
+                    "(--policy.telemetry_path keeps them all)", cfg.telemetry_max_records
+                )
+            del st.records[:extra]
+            st.records_dropped += extra
         if cfg.telemetry_path:
             self._write_telemetry(out.records)
         if self._rerun is not None or cfg.rerun:
