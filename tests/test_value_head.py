@@ -228,3 +228,16 @@ def test_a_non_finite_input_stops_training_naming_its_episode_frame_and_key(data
     match = rf"non-finite loss at episode {ep}, frame {frame} .*: non-finite values in observation.state;"
     with pytest.raises(FloatingPointError, match=match):
         policy.forward(batch)
+
+
+def test_value_reads_of_a_dataset_name_a_non_finite_key_episode_and_frame(dataset_root):
+    """value-report and calibrate --rollouts read datasets through predict_episodes: a NaN frame is named."""
+    from lerobot_bgr_tools.value_report import check_finite_frames
+
+    _, ds = make_head(dataset_root, value_inputs="state")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(3)])
+    check_finite_frames(batch)
+    batch["observation.state"][1, 2] = float("inf")
+    ep, frame = int(batch["episode_index"][1]), int(batch["frame_index"][1])
+    with pytest.raises(ValueError, match=rf"observation.state is not finite at episode {ep}, frame {frame}"):
+        check_finite_frames(batch)

@@ -104,6 +104,7 @@ def _predict(policy, preprocessor, dataset, batch_size, tables) -> dict[int, Epi
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     rows: dict[int, list[tuple[int, torch.Tensor]]] = {}
     for batch in tqdm(loader, desc="value head", leave=False):
+        check_finite_frames(batch)
         probs = policy.predict_value_distribution(preprocessor(batch)).cpu()
         for idx, ep, p in zip(batch["index"].tolist(), batch["episode_index"].tolist(), probs, strict=True):
             rows.setdefault(int(ep), []).append((int(idx), p))
@@ -114,6 +115,18 @@ def _predict(policy, preprocessor, dataset, batch_size, tables) -> dict[int, Epi
         true = t.float() / max(int(length[ep]) - 1, 1)
         out[ep] = EpisodeValues(ep, true, torch.stack([p for _, p in items]).double(), [])
     return out
+
+
+def check_finite_frames(batch: dict) -> None:
+    """Refuse a dataset batch with a NaN or infinite value, naming the key, episode and frame (the value head
+    would turn it into a NaN distribution that fails later without saying where it came from)."""
+    import torch
+
+    for key, v in batch.items():
+        if isinstance(v, torch.Tensor) and v.is_floating_point() and not torch.isfinite(v).all():
+            i = int((~torch.isfinite(v.flatten(1))).any(1).nonzero()[0, 0])
+            ep, frame = int(batch["episode_index"][i]), int(batch["frame_index"][i])
+            raise ValueError(f"the dataset's {key} is not finite at episode {ep}, frame {frame}: fix or drop it")
 
 
 def replay_monitor(episodes: dict[int, EpisodeValues], rate: float, k: int, n_std: float) -> None:
