@@ -3,6 +3,7 @@ file (``lerobot_policy_bgr.checkpoint_safety``)."""
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -295,4 +296,27 @@ def test_nan_weights_in_a_sub_checkpoint_are_refused_at_load(copy):
     weights[name] = weights[name].float().fill_(float("nan")).to(weights[name].dtype)
     save_file(weights, copy / "value" / "model.safetensors")
     with pytest.raises(UnsafeCheckpointError, match=rf"bgr value weights .*: tensor '{name}' holds NaN"):
+        BGRPolicy.from_pretrained(copy)
+
+
+@pytest.mark.parametrize("damage", ["missing", "unexpected", "shape"])
+@pytest.mark.parametrize("sub", ["base", "value"])
+def test_weights_that_do_not_fit_the_policy_are_refused_naming_file_and_tensor(copy, damage, sub):
+    """LeRobot loads with strict=False: a missing tensor would leave its layer randomly initialised. Loading here
+    is strict, and the refusal names the weights file and the tensor."""
+    import torch
+    from safetensors.torch import load_file, save_file
+
+    path = copy / sub / "model.safetensors"
+    weights = load_file(path)
+    name = sorted(weights)[0]
+    if damage == "missing":
+        del weights[name]
+    elif damage == "unexpected":
+        weights["extra.weight"] = torch.zeros(2)
+    else:
+        weights[name] = torch.zeros(*weights[name].shape[:-1], weights[name].shape[-1] + 1, dtype=weights[name].dtype)
+    save_file(weights, path)
+    tensor = "extra.weight" if damage == "unexpected" else name
+    with pytest.raises(UnsafeCheckpointError, match=rf"(?s){sub}/model.safetensors do not match .*{re.escape(tensor)}"):
         BGRPolicy.from_pretrained(copy)

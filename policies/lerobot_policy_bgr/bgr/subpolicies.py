@@ -13,7 +13,7 @@ from lerobot.processor import NormalizerProcessorStep, PolicyProcessorPipeline, 
 from lerobot.utils.constants import ACTION
 
 from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
-from lerobot_policy_bgr.checkpoint_safety import check_checkpoint, local_checkpoint
+from lerobot_policy_bgr.checkpoint_safety import UnsafeCheckpointError, check_checkpoint, local_checkpoint
 
 CHECKPOINT_FILES = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
 
@@ -64,11 +64,25 @@ def load_sub_policy(path: str, config: PreTrainedConfig, policy_cls, role: str, 
     path = local_checkpoint(path)
     check_checkpoint_files(path, role)
     check_checkpoint(path, f"{role} sub-policy")  # before anything of it is loaded or built
-    policy = policy_cls.from_pretrained(path, config=config)
+    policy = load_strict(policy_cls, path, config, f"{role} sub-policy")
     pre, post = make_pre_post_processors(
         config, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}
     )
     return SubPolicy(policy, pre, post)
+
+
+def load_strict(policy_cls, path: str, config: PreTrainedConfig | None, what: str, **kwargs):
+    """LeRobot's ``from_pretrained`` with ``strict=True`` (LeRobot's default, False, loads a checkpoint with a
+    missing tensor with only a warning, leaving that layer randomly initialised); a missing, unexpected or
+    misshapen tensor is refused naming the weights file."""
+    try:
+        return policy_cls.from_pretrained(path, config=config, strict=True, **kwargs)
+    except RuntimeError as e:
+        if "state_dict" not in str(e) and "size mismatch" not in str(e) and "Missing" not in str(e):
+            raise
+        raise UnsafeCheckpointError(
+            f"{what} weights {Path(path) / 'model.safetensors'} do not match the policy its config builds: {e}"
+        ) from None
 
 
 def build_sub_policy(config, policy_cls, input_features, output_features, dataset_stats, dataset_meta):

@@ -12,7 +12,7 @@ from torch import Tensor, nn
 
 from lerobot_bgr.progress import bin_centers, progress_to_bin, soft_bin_targets
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
-from lerobot_policy_bgr.checkpoint_safety import check_checkpoint, local_checkpoint
+from lerobot_policy_bgr.checkpoint_safety import UnsafeCheckpointError, check_checkpoint, local_checkpoint
 
 
 def _groupnorm_instead_of_batchnorm(module: nn.Module) -> None:
@@ -179,7 +179,15 @@ class BGRValuePolicy(PreTrainedPolicy):
         fetched as JSON and safetensors files first)."""
         path = local_checkpoint(str(pretrained_name_or_path), kwargs.pop("revision", None))
         check_checkpoint(path, "bgr_value")
-        return super().from_pretrained(path, config=config, **kwargs)
+        kwargs.setdefault("strict", True)  # a missing tensor is an error, not a randomly initialised layer
+        try:
+            return super().from_pretrained(path, config=config, **kwargs)
+        except RuntimeError as e:
+            if "state_dict" not in str(e) and "size mismatch" not in str(e) and "Missing" not in str(e):
+                raise
+            raise UnsafeCheckpointError(
+                f"bgr_value weights {path}/model.safetensors do not match the head its config builds: {e}"
+            ) from None
 
     def set_dataset_meta(self, dataset_meta) -> None:
         """Read episode boundaries (for targets) and record demo-length statistics in the config."""
