@@ -197,7 +197,8 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_episodes(tmp_path):
     t0 = time.time()
     _, err = proc.communicate(timeout=120)
     assert time.time() - t0 < 30 and proc.returncode != 0, (time.time() - t0, proc.returncode, err[-3000:])
-    assert "interrupted:" in err and "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert "stopped; rerun the same command to resume" in err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
     logged = {json.loads(line)["seed"] for line in (shards / "attempts.jsonl").read_text().splitlines()}
     finished = {int(p.parent.parent.name.split("-")[1]) for p in shards.glob("seed-*/meta/episodes")}
     assert finished and finished <= logged  # every finished episode was logged, so the rerun keeps it
@@ -295,3 +296,50 @@ def test_a_root_without_a_name_and_a_misspelt_task_are_refused_before_anything_i
         cli.main(["collect", "--env", "bgr_point", "--task", task, "--episodes", "2", "--root", root,
                   "--repo-id", "local/p"])  # fmt: skip
     assert not list(tmp_path.iterdir()) and not list(tmp_path.parent.glob("*.shards"))
+
+
+# Ctrl-C at a named point of a collection, injected in a subprocess (not by signal timing): the first call of the
+# named function raises KeyboardInterrupt, as a Ctrl-C would while it runs
+_INJECT = {
+    # while the pool shuts down after the last episode
+    "pool_shutdown": (
+        "import lerobot_bgr_tools.collect as c\n"
+        "real = c.spawn_pool\n"
+        "def spawn_pool(*a, **k):\n"
+        "    pool = real(*a, **k)\n"
+        "    shutdown, hit = pool.shutdown, []\n"
+        "    def interrupted(*args, **kw):\n"
+        "        if not hit:\n"
+        "            hit.append(1)\n"
+        "            raise KeyboardInterrupt\n"
+        "        return shutdown(*args, **kw)\n"
+        "    pool.shutdown = interrupted\n"
+        "    return pool\n"
+        "c.spawn_pool = spawn_pool\n"
+    ),
+    # while the shards are aggregated into the dataset
+    "aggregation": (
+        "import lerobot.datasets.aggregate as agg\n"
+        "def aggregate_datasets(*a, **k):\n"
+        "    raise KeyboardInterrupt\n"
+        "agg.aggregate_datasets = aggregate_datasets\n"
+    ),
+}
+
+
+@pytest.mark.parametrize("point", sorted(_INJECT))
+def test_ctrl_c_at_every_point_after_the_episodes_stops_cleanly_and_the_rerun_resumes(tmp_path, point):
+    reference = tmp_path / "reference"
+    assert run_collect(reference, 4, workers=2).returncode == 0
+    root = tmp_path / "demos"
+    argv = collect_cmd(root, 4, 2)[3:]  # after "-m lerobot_bgr_tools.cli"
+    code = _INJECT[point] + f"import sys\nfrom lerobot_bgr_tools.cli import main\nsys.exit(main({argv!r}))\n"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=300)
+    assert res.returncode == 1, res.stderr[-3000:]
+    assert "stopped; rerun the same command to resume (4 of 4 demos are kept" in res.stderr, res.stderr[-3000:]
+    assert "Traceback" not in res.stderr and "KeyboardInterrupt" not in res.stderr
+    assert not (root / "meta" / "bgr_collect.json").exists()  # no finished-looking dataset was left
+    res = run_collect(root, 4, workers=2)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "aggregating 4 demos" in res.stdout  # nothing collected again: the 4 shards were kept
+    same_dataset(root, reference)

@@ -320,3 +320,12 @@ def test_weights_that_do_not_fit_the_policy_are_refused_naming_file_and_tensor(c
     tensor = "extra.weight" if damage == "unexpected" else name
     with pytest.raises(UnsafeCheckpointError, match=rf"(?s){sub}/model.safetensors do not match .*{re.escape(tensor)}"):
         BGRPolicy.from_pretrained(copy)
+
+
+def test_bgr_configs_python_loader_names_a_config_that_is_not_json(copy):
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+
+    assert BGRConfig.from_pretrained(copy).type == "bgr"
+    (copy / "config.json").write_text('{"type": "bgr", ')
+    with pytest.raises(UnsafeCheckpointError, match=rf"bgr config {re.escape(str(copy / 'config.json'))} is not valid"):
+        BGRConfig.from_pretrained(copy)

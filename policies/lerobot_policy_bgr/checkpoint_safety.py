@@ -124,6 +124,11 @@ def _load_json(path: Path, what: str) -> dict:
     return data
 
 
+def read_json_config(path: Path, what: str) -> dict:
+    """A checkpoint's JSON object at ``path``, or an :class:`UnsafeCheckpointError` naming the file."""
+    return _load_json(path, what)
+
+
 def check_safetensors(path: Path, roots: list[Path], what: str) -> None:
     """The header of a safetensors file is well formed and every tensor lies inside the file."""
     if not path.is_file():

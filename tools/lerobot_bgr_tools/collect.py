@@ -217,6 +217,41 @@ def is_writable(directory: Path) -> bool:
     return True
 
 
+def _stop(pool, futures: list, log: dict, record) -> None:
+    """After Ctrl-C: drop the episodes not started, let those a worker holds finish and log them (a second
+    Ctrl-C stops waiting for them: they are redone on the rerun)."""
+    try:
+        pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        return
+    for f in futures:
+        if f.done() and not f.cancelled() and f.exception() is None and f.result()[0] not in log:
+            record(*f.result())
+
+
+def _aggregate(req: CollectRequest, root: Path, shards: Path, options: dict, kept: list, log: dict, aggregate):
+    """The first ``req.episodes`` kept seeds' shards into ``root`` (LeRobot's ``aggregate``), then the manifest;
+    the shards are removed unless kept. Returns the manifest."""
+    chosen = sorted(s for s in kept if s >= req.seed)[: req.episodes]
+    rejected = sorted(s for s, r in log.items() if not r["kept"] and s <= chosen[-1])
+    if root.exists():  # empty, or left by an interrupted aggregation (the shards are all still there)
+        shutil.rmtree(root)
+    print(f"aggregating {len(chosen)} demos into {root} ({len(rejected)} rejected attempts)")
+    aggregate(
+        repo_ids=[req.repo_id] * len(chosen),
+        aggr_repo_id=req.repo_id,
+        roots=[shard_dir(shards, s) for s in chosen],
+        aggr_root=root,
+    )
+    manifest = {**options, "episodes": len(chosen), "seeds": chosen, "rejected_seeds": rejected}
+    # written last: a root without it is an unfinished aggregation, redone by the next run
+    (root / "meta" / "bgr_collect.json").write_text(json.dumps(manifest, indent=2))
+    if not req.keep_shards:
+        shutil.rmtree(shards)
+    return manifest
+
+
 def _ignore_sigint() -> None:
     """Workers leave Ctrl-C to the parent, which stops them after their current episode."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -309,6 +344,8 @@ def collect(req: CollectRequest) -> dict:
             kept.append(seed)
             bar.update(1)
 
+    # one Ctrl-C path for the whole run (the episode loop, the pool's shutdown, the aggregation): nothing finished
+    # is lost (every kept episode is a shard, the manifest is written last), and the same command resumes
     try:
         while len([s for s in kept if s >= req.seed]) < req.episodes:
             missing = req.episodes - len([s for s in kept if s >= req.seed])
@@ -320,42 +357,18 @@ def collect(req: CollectRequest) -> dict:
             futures = [pool.submit(run_job, job) for job in batch]
             for done in as_completed(futures):
                 record(*done.result())
+        log_file.close()
+        pool.shutdown()
+        bar.close()
+        manifest = _aggregate(req, root, shards, options, kept, log, aggregate_datasets)
     except KeyboardInterrupt:
-        # episodes not started are dropped; those already handed to a worker finish and are logged
-        pool.shutdown(wait=True, cancel_futures=True)
-        for f in futures:
-            if f.done() and not f.cancelled() and f.exception() is None and f.result()[0] not in log:
-                record(*f.result())
+        _stop(pool, futures, log, record)
         log_file.close()
         bar.close()
         done = len([s for s in kept if s >= req.seed])
         raise SystemExit(
-            f"interrupted: {done} of {req.episodes} demos are kept in {shards}; rerun to continue"
+            f"stopped; rerun the same command to resume ({done} of {req.episodes} demos are kept in {shards})"
         ) from None
-    log_file.close()
-    pool.shutdown()
-    bar.close()
-    chosen = sorted(s for s in kept if s >= req.seed)[: req.episodes]
-    rejected = sorted(s for s, r in log.items() if not r["kept"] and s <= chosen[-1])
-    if root.exists():  # empty, or left by an interrupted aggregation (the shards are all still there)
-        shutil.rmtree(root)
-    print(f"aggregating {len(chosen)} demos into {root} ({len(rejected)} rejected attempts)")
-    aggregate_datasets(
-        repo_ids=[req.repo_id] * len(chosen),
-        aggr_repo_id=req.repo_id,
-        roots=[shard_dir(shards, s) for s in chosen],
-        aggr_root=root,
-    )
-    manifest = {
-        **options,
-        "episodes": len(chosen),
-        "seeds": chosen,
-        "rejected_seeds": rejected,
-    }
-    # written last: a root without it is an unfinished aggregation, redone by the next run
-    (root / "meta" / "bgr_collect.json").write_text(json.dumps(manifest, indent=2))
-    if not req.keep_shards:
-        shutil.rmtree(shards)
     if req.push_to_hub:
         LeRobotDataset(req.repo_id, root=root).push_to_hub()
     return manifest

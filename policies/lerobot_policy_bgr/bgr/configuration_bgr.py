@@ -132,6 +132,17 @@ class BGRConfig(PreTrainedConfig):
         super().__post_init__()
         self._resolved = False
 
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs) -> BGRConfig:
+        """LeRobot's config loader, after naming a local ``config.json`` that is not valid JSON (the loader's own
+        ``JSONDecodeError`` names no file)."""
+        from lerobot_policy_bgr.checkpoint_safety import read_json_config
+
+        config = Path(str(pretrained_name_or_path)) / "config.json"
+        if config.is_file():
+            read_json_config(config, "bgr config")
+        return super().from_pretrained(pretrained_name_or_path, **kwargs)
+
     def resolve_sub_configs(self) -> None:
         """Read the sub-checkpoints' configs (once), so the dataset windows match a loaded base, and apply
         the inference overrides."""
