@@ -241,3 +241,34 @@ def test_value_reads_of_a_dataset_name_a_non_finite_key_episode_and_frame(datase
     ep, frame = int(batch["episode_index"][1]), int(batch["frame_index"][1])
     with pytest.raises(ValueError, match=rf"observation.state is not finite at episode {ep}, frame {frame}"):
         check_finite_frames(batch)
+
+
+def test_lerobot_train_on_a_dataset_with_nan_frames_fails_naming_them(dataset_root, tmp_path):
+    """Through lerobot-train, as a user runs it: one episode's states NaN (the dataset's stats untouched), and the
+    run stops with the episode, the frame and the key instead of saving a checkpoint of NaN weights."""
+    import shutil
+
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "nan"
+    shutil.copytree(dataset_root, root)
+    (data,) = root.glob("data/**/*.parquet")
+    table = pq.read_table(data)
+    states = np.array(table["observation.state"].to_pylist(), np.float32)
+    states[np.array(table["episode_index"].to_pylist()) == 0] = np.nan
+    column = pa.array(states.tolist(), type=table.schema.field("observation.state").type)
+    pq.write_table(table.set_column(table.schema.get_field_index("observation.state"), "observation.state", column),
+                   data)  # fmt: skip
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=bgr_value",
+           "--policy.value_inputs=state", f"--dataset.repo_id={REPO}", f"--dataset.root={root}", "--policy.device=cpu",
+           "--policy.push_to_hub=false", f"--output_dir={out}", "--steps=10", "--batch_size=8", "--num_workers=0",
+           "--save_freq=10", "--env_eval_freq=0", "--wandb.enable=false"]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=os.environ | {"OMP_NUM_THREADS": "1"})
+    assert res.returncode != 0
+    assert "non-finite loss at episode 0, frame" in res.stderr and "non-finite values in observation.state" in (
+        res.stderr
+    ), res.stderr[-3000:]
+    assert not (out / "checkpoints").exists()
