@@ -197,6 +197,9 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch,
         assert cal["seeds"] == [200_000, 200_001]  # its own start states, not the evaluation's
         assert 0 < cal["progress_ratio"] <= 1 and ("reason" in cal) == (cal["n_rollouts"] == 0)
         assert f"progress_ratio on {env_type}, calibrated on train" in table
+        prov = results["provenance"]
+        assert prov["start_states"] == {"first": 100_000, "count": 2, "purpose": "development"}
+        assert prov["common_noise"] is True and prov["preset"] == preset and prov["commit"]
         # the base-quality gate, on its own held-out start states, before any BGR number
         (gate,) = results["gate"][env_type].values()
         (variant,) = {k.split("/")[1] for k in keys if k.startswith(env_type)}

@@ -51,6 +51,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SEED",
         help="run only these of the preset's model seeds (e.g. 0); default: all of them",
     )
+    parser.add_argument(
+        "--common-noise",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="every episode draws its diffusion noise from its own stream seeded by its start state, so the methods "
+        "act alike on a start state until bgr first triggers (common random numbers; default on; "
+        "--no-common-noise: one stream per job, as before)",
+    )
+    parser.add_argument(
+        "--block",
+        choices=("development", "held-out"),
+        default="development",
+        help="what the evaluation's start states are for, recorded in results.json: a development block (tune on "
+        "it) or a held-out block (reported once, after a committed plan)",
+    )
     parser.add_argument("--eval-seed", type=int, default=100_000, help="first matched start-state seed")
     parser.add_argument(
         "--calibration-seed",
@@ -151,8 +166,9 @@ def _gate(
     seeds = list(range(first_seed, first_seed + preset.gate_episodes))
     perturbed = [v for v in variants if v != "train"] or ["train"]
     rolled = ["train", *[v for v in perturbed if v != "train"]]
-    jobs = [
-        EvalJob(env_type, v, "base", seed, *models[seed], preset, seeds, horizon, {"record_values": True} | ratio[seed])
+    jobs = [  # each episode its own noise stream: the gate does not depend on how its episodes were batched
+        EvalJob(env_type, v, "base", seed, *models[seed], preset, seeds, horizon,
+                {"record_values": True} | ratio[seed], common_noise=True)  # fmt: skip
         for seed in preset.model_seeds
         for v in rolled
     ]
@@ -225,6 +241,8 @@ def run(args: argparse.Namespace) -> dict:
         workers=args.workers,
         train_only=args.train_only,
         gate_only=getattr(args, "gate_only", False),
+        common_noise=getattr(args, "common_noise", True),
+        block=getattr(args, "block", "development"),
     )
 
 
@@ -250,6 +268,8 @@ def benchmark(
     workers: int = 1,
     train_only: bool = False,
     gate_only: bool = False,
+    common_noise: bool = True,
+    block: str = "development",
 ) -> dict:
     """Demos -> base and value head -> calibration -> the four methods on matched start states, for every task
     of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
@@ -257,6 +277,7 @@ def benchmark(
 
     from lerobot_bgr_tools.benchmark_report import write_gate, write_report
     from lerobot_bgr_tools.evaluate import summarize
+    from lerobot_bgr_tools.provenance import provenance
 
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
@@ -266,6 +287,10 @@ def benchmark(
         **{m: {} for m in METRICS},
         "episodes": {},
         "config": {k: str(v) for k, v in vars(preset).items()},
+        "provenance": provenance(
+            preset_name, vars(preset), eval_seed, preset.episodes, block, common_noise=common_noise,
+            gate_seed=gate_seed, calibration_seed=calibration_seed,
+        ),  # fmt: skip
     }
     traces = {}
     for env_type, variants in preset.tasks.items():
@@ -305,6 +330,7 @@ def benchmark(
                 eval_seeds,
                 horizon,
                 ratio[seed] if method.startswith("bgr") else {},
+                common_noise=common_noise,
             )
             for variant in variants
             for method in METHODS

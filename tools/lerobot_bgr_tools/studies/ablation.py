@@ -34,6 +34,7 @@ from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
 from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS
 from lerobot_bgr_tools.benchmark_stats import matched_pairs
 from lerobot_bgr_tools.benchmark_training import log_line, trained_checkpoints
+from lerobot_bgr_tools.provenance import provenance
 
 
 def parse_variant(text: str) -> tuple[str, str, dict]:
@@ -87,6 +88,12 @@ def main() -> None:
     )
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--first-seed", type=int, default=300_000, help="start states away from the benchmark's")
+    p.add_argument(
+        "--block",
+        choices=("development", "held-out"),
+        default="development",
+        help="what these start states are for, recorded in the output's provenance",
+    )
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument(
         "--common-noise", action="store_true", help="each episode its own noise stream, seeded by its start state"
@@ -151,6 +158,9 @@ def main() -> None:
         "variants": {name: {"method": m, "overrides": o} for name, m, o in variants},
         "common_noise": args.common_noise,
         "seconds": round(time.time() - t0, 1),
+        "provenance": provenance(
+            preset_name, vars(preset), args.first_seed, args.episodes, args.block, common_noise=args.common_noise
+        ),
     }
     for name, eps in episodes.items():
         flat = [e for model in eps for e in model]

@@ -16,7 +16,7 @@ from lerobot_bgr_tools.benchmark_report import write_report
 
 PER_KEY = ("success", "time_to_success", "time_to_success_with_recovery", "recoveries", "detection_delay",
            "unflagged_triggers", "episodes")  # fmt: skip
-PER_TASK = ("calibration", "expert_mean_length")
+PER_TASK = ("calibration", "expert_mean_length", "gate", "gate_label")
 
 
 def merge(parts: list[dict]) -> dict:
@@ -36,7 +36,11 @@ def merge(parts: list[dict]) -> dict:
                 raise SystemExit(f"{k}: {sorted(overlap)} appear in more than one run")
             merged[k].update(p.get(k, {}))
     merged["wall_s"] = sum(p["wall_s"] for p in parts)
-    merged["parts"] = [{"tasks": sorted({k.split("/")[0] for k in p["success"]}), "wall_s": p["wall_s"]} for p in parts]
+    merged["parts"] = [
+        {"tasks": sorted({k.split("/")[0] for k in p["success"]}), "wall_s": p["wall_s"],
+         "provenance": p.get("provenance")}
+        for p in parts  # fmt: skip
+    ]
     return merged
 
 
