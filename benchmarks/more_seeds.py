@@ -26,6 +26,7 @@ from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
 from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS
 from lerobot_bgr_tools.benchmark_stats import matched_pairs, wilson
 from lerobot_bgr_tools.benchmark_training import log_line, trained_checkpoints
+from lerobot_bgr_tools.provenance import provenance
 
 
 def main() -> None:
@@ -38,6 +39,15 @@ def main() -> None:
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated, of " + ",".join(METHODS))
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--out", type=Path, default=None, help="write the comparison and every episode here (json)")
+    p.add_argument(
+        "--common-noise",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="each episode its own noise stream (default: as the benchmark run's own episodes were made, which its "
+        "provenance records; off for runs made before it did)",
+    )
+    p.add_argument("--block", choices=("development", "held-out"), default="development",
+                   help="what these start states are for, recorded in the output's provenance")  # fmt: skip
     args = p.parse_args()
 
     results_path = args.bench / "results.json"
@@ -52,6 +62,9 @@ def main() -> None:
         raise SystemExit(f"unknown methods {sorted(unknown)}; choose from {METHODS}")
     calibration = bench.get("calibration", {}).get(args.env, {})
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
+    common = args.common_noise
+    if common is None:  # the run's own episodes are joined to these: make them the same way
+        common = bool(bench.get("provenance", {}).get("common_noise", False))
     key = f"{args.env}/{args.variant}"
     own = bench.get("episodes", {}).get(key, {})  # the benchmark's own start states, same models
     if overlap := sorted(set(seeds) & {e["seed"] for eps in own.values() for model in eps for e in model}):
@@ -69,7 +82,9 @@ def main() -> None:
         for method in methods:
             over = {"progress_ratio": ratio} if method.startswith("bgr") and ratio is not None else {}
             for part, chunk in enumerate((seeds[:half], seeds[half:])):
-                jobs.append(EvalJob(args.env, args.variant, method, model, *ckpts, preset, chunk, horizon, over, part))
+                jobs.append(
+                    EvalJob(args.env, args.variant, method, model, *ckpts, preset, chunk, horizon, over, part, common)
+                )
     log_line(f"{args.env}/{args.variant}: {', '.join(methods)} on start states {seeds[0]}..{seeds[-1]}")
     done = run_jobs(jobs, args.workers)
 
@@ -93,6 +108,8 @@ def main() -> None:
         "success": {m: float(np.mean([e["success"] for e in flat[m]])) for m in methods},
         "recoveries": {m: float(np.mean([e["recoveries"] for e in flat[m]])) for m in methods},
         "attempt_gap_m": {m: mean_attempt_gap(episodes[m])[0] for m in methods},
+        "provenance": provenance(bench["preset"], vars(preset), args.first_seed, args.episodes, args.block,
+                                 common_noise=common, joined_with=str(results_path)),  # fmt: skip
     }
     report["pairs"] = {
         f"{a} vs {b}": matched_pairs(episodes[a], episodes[b]) for a, b in itertools.combinations(methods, 2)
