@@ -152,6 +152,18 @@ _PEERS = replace(
     episodes=16,
 )
 
+_STRONG = replace(
+    _FRANKA,
+    demos=500,
+    base_steps=20000,
+    value_steps=2000,
+    model_seeds=(0, 1),
+    episodes=64,
+    calibration_episodes=64,
+    gate_episodes=64,
+    save_freq=2000,
+)
+
 PRESETS = {
     # plumbing only: minutes on a laptop CPU; the numbers mean nothing
     "smoke": replace(_POINT, tasks={"bgr_point": ("test",)}, demos=20, base_steps=40, value_steps=20, **_SMOKE),
@@ -201,30 +213,11 @@ PRESETS = {
     # benchmark measures the gate first and labels results on a base below it. Differs from `full` in the model
     # seeds (2, not 3), the episodes (64 held-out start states per method, not 100), resumable training, the
     # value head's steps (scaled to 500 demos) and the calibration rollouts (64, not 32)
-    "strong": replace(
-        _FRANKA,
-        demos=500,
-        base_steps=20000,
-        value_steps=2000,
-        model_seeds=(0, 1),
-        episodes=64,
-        calibration_episodes=64,
-        gate_episodes=64,
-        save_freq=2000,
-    ),
+    "strong": _STRONG,
     # the same with the paper's chunking (predict 24 actions, execute 16), for the chunking comparison on the same
     # demos (the gate numbers of both are in benchmarks/results/strong/)
     "strong_paper_chunks": replace(
-        _FRANKA,
-        demos=500,
-        base_steps=20000,
-        value_steps=2000,
-        model_seeds=(0, 1),
-        episodes=64,
-        calibration_episodes=64,
-        gate_episodes=64,
-        save_freq=2000,
-        base_args=_chunking(_FRANKA_STATE_BASE, horizon=24, n_action_steps=16),
+        _STRONG, base_args=_chunking(_FRANKA_STATE_BASE, horizon=24, n_action_steps=16)
     ),
     # the strong preset's plumbing in minutes (a CI test): a few demos, a few steps with a resume, short episodes
     "smoke_strong": replace(
