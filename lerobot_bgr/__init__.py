@@ -18,6 +18,9 @@ _EXPORTS = {
     "MODES": "algorithm",
     "BGRController": "algorithm",
     "ClosedLoopRecovery": "closed_loop",
+    "IntervalRecovery": "monitor",
+    "JUDGE_RULES": "monitor",
+    "MonitorOptions": "monitor",
     "ProgressMonitor": "monitor",
     **{
         name: "progress"
@@ -36,8 +39,10 @@ _EXPORTS = {
         )
     },
     "ActionLayout": "recovery",
-    "IntervalRecovery": "recovery",
     "RetractRecovery": "recovery",
+    "RecoveryOptions": "recovery_options",
+    "AVOID_RULES": "skew",
+    "SkewOptions": "skew",
     "AvoidanceMemory": "skew",
     "candidate_clearance": "skew",
     "skew_select": "skew",

@@ -28,20 +28,14 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from lerobot_bgr.closed_loop import ClosedLoopRecovery
-from lerobot_bgr.monitor import ProgressMonitor, env_index
-from lerobot_bgr.recovery import IntervalRecovery, RetractRecovery
+from lerobot_bgr.batch import env_index
+from lerobot_bgr.monitor import IntervalRecovery, MonitorOptions, ProgressMonitor, Trigger
+from lerobot_bgr.recovery import Recovery
 from lerobot_bgr.skew import AvoidanceMemory, skew_select_batched
 from lerobot_bgr.telemetry import StepRecord
 
 Mode = Literal["base", "interval", "bgr_no_skew", "bgr"]
 MODES: tuple[str, ...] = ("base", "interval", "bgr_no_skew", "bgr")
-# Which steps of an attempt the progress test judges: "always" (the paper) or, beyond it, "before_grasp": only
-# until the attempt commands a grasp, so that a failed grasp is left to the base's own re-grasp and BGR recovers
-# only attempts whose approach stalls; "before_grasp_or_obstructed": also after the grasp once the robot has
-# lagged its commands (something holds it back, e.g. a blocked handle), see docs/decisions.md.
-JUDGE_RULES: tuple[str, ...] = ("always", "before_grasp", "before_grasp_or_obstructed")
-STRIDE_PHASES: tuple[str, ...] = ("staggered", "aligned")  # which envs a strided monitor scores at a step
 
 
 class BGRController:
@@ -51,15 +45,14 @@ class BGRController:
         self,
         num_envs: int,
         *,
-        trigger: ProgressMonitor | IntervalRecovery | None,
-        recovery: ClosedLoopRecovery | RetractRecovery | None,
+        trigger: Trigger | None,
+        recovery: Recovery | None,
         avoid_dim: int,
         skew: bool,
         max_recoveries: int | None = 20,
         stride_phase: str = "staggered",
     ) -> None:
-        if stride_phase not in STRIDE_PHASES:
-            raise ValueError(f"stride_phase must be one of {STRIDE_PHASES}, got {stride_phase!r}")
+        MonitorOptions(max_recoveries=max_recoveries, stride_phase=stride_phase).validate()
         if trigger is not None:
             if trigger.num_envs != num_envs:
                 raise ValueError(f"trigger was built for {trigger.num_envs} envs, controller for {num_envs}")
@@ -67,10 +60,10 @@ class BGRController:
                 raise ValueError("a trigger rule needs a recovery to run when it fires")
         if recovery is not None and recovery.num_envs != num_envs:
             raise ValueError(f"recovery was built for {recovery.num_envs} envs, controller for {num_envs}")
-        if skew and not isinstance(trigger, ProgressMonitor):
-            raise ValueError("skewing needs a ProgressMonitor trigger: only detected failures are remembered")
-        if max_recoveries is not None and max_recoveries < 0:
-            raise ValueError(f"max_recoveries must be >= 0 or None, got {max_recoveries}")
+        if skew and not (trigger is not None and trigger.detects_failures):
+            raise ValueError(
+                "skewing needs a trigger that detects failures (ProgressMonitor): only they are remembered"
+            )
         self.num_envs = num_envs
         self.trigger, self.recovery, self.skew = trigger, recovery, skew
         self.max_recoveries = max_recoveries
@@ -88,38 +81,44 @@ class BGRController:
         num_envs: int,
         *,
         avoid_dim: int,
-        recovery: ClosedLoopRecovery | RetractRecovery | None,
-        monitor_kwargs: dict | None = None,
+        recovery: Recovery | None,
+        monitor: MonitorOptions | None = None,
+        expected_progress_per_step=None,
+        num_bins: int | None = None,
         interval_steps: int | None = None,
-        max_recoveries: int | None = 20,
-        stride_phase: str = "staggered",
     ) -> BGRController:
-        """The four methods of the paper's comparison, through one code path."""
+        """The four methods of the paper's comparison, through one code path (``monitor``: the progress test's
+        options, default :class:`MonitorOptions`; its rate: ``expected_progress_per_step``, else the options')."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
-        trigger: ProgressMonitor | IntervalRecovery | None = None
+        monitor = monitor or MonitorOptions()
+        monitor.validate()
+        trigger: Trigger | None = None
         if mode == "interval":
             if interval_steps is None:
                 raise ValueError("mode 'interval' needs interval_steps")
             trigger = IntervalRecovery(interval_steps, num_envs)
         elif mode in ("bgr", "bgr_no_skew"):
-            if monitor_kwargs is None or "expected_progress_per_step" not in monitor_kwargs:
-                raise ValueError(f"mode {mode!r} needs monitor_kwargs with expected_progress_per_step")
-            trigger = ProgressMonitor(num_envs=num_envs, **monitor_kwargs)
+            rate = expected_progress_per_step
+            if rate is None:
+                rate = monitor.expected_progress_per_step
+            if rate is None:
+                raise ValueError(f"mode {mode!r} needs expected_progress_per_step")
+            trigger = ProgressMonitor.from_options(monitor, num_envs, rate, num_bins)
         return cls(
             num_envs,
             trigger=trigger,
             recovery=recovery if trigger is not None else None,
             avoid_dim=avoid_dim,
             skew=mode == "bgr",
-            max_recoveries=max_recoveries,
-            stride_phase=stride_phase,
+            max_recoveries=monitor.max_recoveries,
+            stride_phase=monitor.stride_phase,
         )
 
     @property
     def needs_values(self) -> bool:
         """Whether :meth:`observe` reads value distributions (so the value head must run)."""
-        return isinstance(self.trigger, ProgressMonitor)
+        return self.trigger is not None and self.trigger.needs_values
 
     @property
     def values_due(self) -> Tensor:
@@ -165,47 +164,40 @@ class BGRController:
         self,
         value_probs: Tensor | None,
         avoid_points: Tensor,
-        *recovery_inputs: Tensor | None,
+        state: Tensor,
+        last_action: Tensor | None = None,
+        *,
         remember: Tensor | None = None,
         judge: Tensor | None = None,
     ) -> Tensor:
         """Lines 6-10 for one control step of every env; returns ``[num_envs]`` bool, triggered now.
 
         Envs that are recovering, out of recovery budget or not due a value (:attr:`values_due`) are not
-        judged; only the judged envs' rows of ``value_probs`` are read. On a trigger the env's
-        avoidance point is stored (full BGR only) and its recovery is started with the triggered envs' rows
-        of ``recovery_inputs`` (per-env tensors, ``None`` passed on as is): for
-        :class:`~lerobot_bgr.recovery.RetractRecovery` the end-effector position, rotation and gripper state;
-        for :class:`~lerobot_bgr.closed_loop.ClosedLoopRecovery` the observed state and the last action.
-        ``remember`` (``[num_envs]`` bool, beyond the paper) says whose failure point may enter the avoidance
-        set if it triggers now (None: every trigger's, the paper's Algorithm 1); a trigger that is not
-        remembered still recovers and counts. ``judge`` (``[num_envs]`` bool, beyond the paper) says which
-        envs may trigger now (None: all, the paper); the monitor still reads the others' values.
+        judged; only the judged envs' rows of ``value_probs`` are read. On a trigger the env's avoidance point
+        is stored (full BGR only) and its recovery is started from its rows of the observed ``state`` and the
+        ``last_action`` executed. ``remember`` (``[num_envs]`` bool, beyond the paper) says whose failure point
+        may enter the avoidance set if it triggers now (None: every trigger's, the paper's Algorithm 1); a
+        trigger that is not remembered still recovers and counts. ``judge`` (``[num_envs]`` bool, beyond the
+        paper) says which envs may trigger now (None: all, the paper); the monitor still reads the others' values.
         """
         triggered = torch.zeros(self.num_envs, dtype=torch.bool)
         if self.trigger is not None:
-            judged = ~self.recovering
-            if self.needs_values:
-                judged &= self.values_due
+            judged = ~self.recovering & self.values_due if self.needs_values else ~self.recovering
             if self.max_recoveries is not None:
                 judged &= self.recoveries < self.max_recoveries
             if self.needs_values and value_probs is None:
                 if judged.any():
-                    raise ValueError("this controller's trigger is a ProgressMonitor: value_probs is required")
+                    raise ValueError("this controller's trigger reads values: value_probs is required")
                 self.trigger.idle()
             else:
-                if judge is None:
-                    triggered = self.trigger.update(value_probs, active=judged).cpu()
-                elif isinstance(self.trigger, ProgressMonitor):
-                    triggered = self.trigger.update(value_probs, active=judged, judge=judge).cpu()
-                else:
-                    raise ValueError("judge rules gate the progress test; this controller has no ProgressMonitor")
+                triggered = self.trigger.update(value_probs, active=judged, judge=judge).cpu()
             ids = triggered.nonzero().flatten()
             if ids.numel():
                 kept = ids if remember is None else ids[torch.as_tensor(remember).cpu()[ids]]
                 if self.skew and kept.numel():
                     self.memory.add(kept, torch.as_tensor(avoid_points)[kept])
-                self.recovery.start(ids, *(None if x is None else torch.as_tensor(x)[ids] for x in recovery_inputs))
+                state = torch.as_tensor(state)
+                self.recovery.start(ids, state[ids], None if last_action is None else last_action[ids])
                 self.recoveries[ids] += 1
                 for i in ids.tolist():
                     self.trigger_steps[i].append(int(self._step[i]))
@@ -213,17 +205,12 @@ class BGRController:
         self._clock += 1
         return triggered
 
-    def recovery_actions(self, env_ids, *inputs: Tensor) -> Tensor:
-        """Next raw recovery action of each listed (recovering) env (a closed-loop recovery also takes
-        their observed states)."""
-        return self.recovery.next_action(env_ids, *inputs)
-
-    def num_samples_for(self, env_ids, num_samples: int) -> Tensor:
-        """How many chunks each listed env should sample: N once it has a failure to avoid, else 1."""
+    def has_failures(self, env_ids) -> Tensor:
+        """``[n]`` bool: which listed envs skew now (full BGR, with a remembered failure): they draw N chunks."""
         ids = env_index(env_ids, self.num_envs, self.recoveries.device)
         if not self.skew:
-            return torch.ones(ids.numel(), dtype=torch.long)
-        return torch.where(self.memory.counts[ids] > 0, num_samples, 1)
+            return torch.zeros(ids.numel(), dtype=torch.bool)
+        return self.memory.counts[ids] > 0
 
     def choose(self, env_ids, candidates: Tensor, min_distance: float | None = None) -> tuple[Tensor, Tensor]:
         """Line 4 for the listed envs: ``candidates[n, N, H, avoid_dim]`` -> (index[n], clearance[n]);
@@ -252,16 +239,17 @@ class BGRController:
         ``[num_envs]`` whether each env's current attempt had commanded a grasp before this step, ``lag`` its
         largest command-to-position gap so far (:attr:`StepRecord.attempt_lag`)."""
         recovering = self.recovering if recovering is None else recovering
-        mon = self.trigger if isinstance(self.trigger, ProgressMonitor) else None
+        nan = torch.full((self.num_envs,), float("nan"))
+        value, bound, threshold = self.trigger.readings() if self.trigger is not None else (nan, nan, nan)
         out = []
         for i in range(self.num_envs):
             out.append(
                 StepRecord(
                     env_index=i,
                     step=int(self._step[i]) - 1,
-                    value_mean=float(mon.last_value_mean[i]) if mon else float("nan"),
-                    delta_upper_bound=float(mon.last_upper_bound[i]) if mon else float("nan"),
-                    threshold=float(mon.threshold[i]) if mon else float("nan"),
+                    value_mean=float(value[i]),
+                    delta_upper_bound=float(bound[i]),
+                    threshold=float(threshold[i]),
                     triggered=bool(triggered[i]) if triggered is not None else False,
                     recovering=bool(recovering[i]),
                     chosen_candidate=int(chosen[i]) if chosen is not None and chosen[i] >= 0 else -1,

@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
-from lerobot_bgr.monitor import env_index
+from lerobot_bgr.batch import env_index
 from lerobot_bgr.recovery import LocalRetries
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
 

@@ -1,28 +1,96 @@
-"""Strategy evaluation: the k-step progress test of Section 3.3, batched over envs."""
+"""Trigger rules of Algorithm 1: the k-step progress test of Section 3.3, and the interval baseline.
+
+Both triggers share one interface (:class:`Trigger`), so the controller never asks which one it holds.
+:class:`MonitorOptions` is the progress test's settings, checked in one place (:meth:`MonitorOptions.validate`)
+for the core and for ``BGRConfig``'s flat ``--policy.k`` / ``--policy.n_std`` / ... flags, whose names its
+messages use. :data:`JUDGE_RULES` says where an attempt may be judged.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Protocol
 
 import torch
 from torch import Tensor
 
+from lerobot_bgr.batch import env_index
 from lerobot_bgr.progress import bin_centers, upper_bound_unchecked, validate_distribution
+from lerobot_bgr.rules import JUDGE_RULES, check_rule
+
+STRIDE_PHASES: tuple[str, ...] = ("staggered", "aligned")  # which envs a strided monitor scores at a step
 
 
-def env_index(env_ids, num_envs: int, device) -> Tensor:
-    """``env_ids`` (None = all, a bool mask or indices) as checked indices into ``num_envs`` envs."""
-    if env_ids is None:
-        return torch.arange(num_envs, device=device)
-    ids = torch.as_tensor(env_ids, device=device)
-    if ids.dtype == torch.bool:
-        if ids.shape != (num_envs,):
-            raise ValueError(f"boolean env mask must have shape ({num_envs},), got {tuple(ids.shape)}")
-        return ids.nonzero().flatten()
-    ids = ids.long().flatten()
-    if ids.numel() and (ids.min() < 0 or ids.max() >= num_envs):
-        raise ValueError(f"env ids must lie in [0, {num_envs}), got {ids.tolist()}")
-    return ids
+def judge_mask(rule: str, grasped: Tensor, lag: Tensor, obstruction_lag: float | None) -> Tensor | None:
+    """Where the progress test may trigger under ``judge=rule``; None for the paper's ``always``."""
+    return check_rule(JUDGE_RULES, rule, "--policy.judge", obstruction_lag=obstruction_lag).mask(
+        grasped, lag, obstruction_lag
+    )
+
+
+@dataclass
+class MonitorOptions:
+    """The progress test's settings (``BGRConfig`` sets them with its flat flags; :meth:`flag` names them)."""
+
+    k: int = 20  # steps between the two values compared (the paper: 20)
+    n_std: float = 2.0  # the upper bound is mean + n_std std of the delta distribution (the paper: 2)
+    progress_ratio: float = 1.0  # scales the expected progress; the paper uses 1
+    expected_progress_per_step: float | None = None  # None: the value head's 1 / mean demo length
+    stride: int = 1  # score an env every stride-th step (1: every step, the paper); must divide k
+    stride_phase: str = "staggered"  # which envs a stride > 1 scores at a step (STRIDE_PHASES)
+    judge: str = "always"  # where an attempt may trigger (JUDGE_RULES)
+    max_recoveries: int | None = 20  # past this many recoveries in an episode the test is off (the paper: 20)
+
+    # BGRConfig's flag of each field where it is not --policy.<field>
+    FLAGS = {"stride": "value_stride", "stride_phase": "value_stride_phase"}
+
+    @classmethod
+    def flag(cls, name: str) -> str:
+        return f"--policy.{cls.FLAGS.get(name, name)}"
+
+    def validate(self, *, has_gripper: bool | None = None, obstruction_lag=...) -> None:
+        """Each field's own check, and the judge rule against the robot where that is known."""
+        f = self.flag
+        if not isinstance(self.k, int) or self.k < 1:
+            raise ValueError(f"{f('k')} must be >= 1 (an integer), got {self.k!r}")
+        if not isinstance(self.stride, int) or self.stride < 1 or self.k % self.stride:
+            raise ValueError(f"{f('stride')} must be >= 1 and divide {f('k')}={self.k}, got {self.stride!r}")
+        if self.stride_phase not in STRIDE_PHASES:
+            raise ValueError(
+                f"{f('stride_phase')} must be one of {', '.join(STRIDE_PHASES)}, got {self.stride_phase!r}"
+            )
+        if not (math.isfinite(self.n_std) and self.n_std >= 0):
+            raise ValueError(f"{f('n_std')} must be a finite number >= 0, got {self.n_std}")
+        if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):
+            raise ValueError(f"{f('progress_ratio')} must be a finite number > 0, got {self.progress_ratio}")
+        rate = self.expected_progress_per_step
+        if rate is not None and not 0 < rate <= 1:
+            raise ValueError(f"{f('expected_progress_per_step')} must lie in (0, 1], got {rate}")
+        if self.max_recoveries is not None and self.max_recoveries < 0:
+            raise ValueError(f"{f('max_recoveries')} must be >= 0, got {self.max_recoveries}")
+        check_rule(JUDGE_RULES, self.judge, f("judge"), has_gripper=has_gripper, obstruction_lag=obstruction_lag)
+
+
+class Trigger(Protocol):
+    """What the controller asks of a trigger rule (:class:`ProgressMonitor`, :class:`IntervalRecovery`)."""
+
+    num_envs: int
+    stride: int  # the caller scores an env every stride-th step
+
+    @property
+    def needs_values(self) -> bool: ...  # update() reads value distributions
+
+    @property
+    def detects_failures(self) -> bool: ...  # a trigger means the attempt failed (so skew may remember it)
+
+    def update(self, p: Tensor | None, active: Tensor | None = None, judge: Tensor | None = None) -> Tensor: ...
+
+    def idle(self) -> None: ...
+
+    def reset(self, env_ids=None) -> None: ...
+
+    def readings(self) -> tuple[Tensor, Tensor, Tensor]: ...  # value mean, upper bound, threshold per env
 
 
 class ProgressMonitor:
@@ -62,16 +130,9 @@ class ProgressMonitor:
             raise ValueError(
                 "expected_progress_per_step is required (e.g. 1 / mean demo length; a bgr_value head records it)"
             )
-        if not isinstance(k, int) or k < 1:
-            raise ValueError(f"k must be an integer >= 1, got {k!r}")
-        if not isinstance(stride, int) or stride < 1 or k % stride:
-            raise ValueError(f"stride must be an integer >= 1 that divides k={k}, got {stride!r}")
+        MonitorOptions(k=k, n_std=n_std, progress_ratio=progress_ratio, stride=stride).validate()
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if not math.isfinite(n_std) or n_std < 0:
-            raise ValueError(f"n_std must be a finite number >= 0, got {n_std}")
-        if not math.isfinite(progress_ratio) or progress_ratio <= 0:
-            raise ValueError(f"progress_ratio must be a finite number > 0, got {progress_ratio}")
         rate = torch.as_tensor(expected_progress_per_step, dtype=torch.float64).flatten()
         if rate.numel() not in (1, num_envs):
             raise ValueError(
@@ -92,6 +153,33 @@ class ProgressMonitor:
         self._count = torch.zeros(num_envs, dtype=torch.long)
         self.last_upper_bound = torch.full((num_envs,), float("nan"))
         self.last_value_mean = torch.full((num_envs,), float("nan"))
+
+    @staticmethod
+    def options_kwargs(options: MonitorOptions, expected_progress_per_step, num_bins: int | None = None) -> dict:
+        """The constructor's keywords for ``options`` at the given rate: what a caller that replays the monitor
+        (a calibration, a report) passes, so that every option reaches every replay."""
+        return {
+            "k": options.k,
+            "n_std": options.n_std,
+            "expected_progress_per_step": expected_progress_per_step,
+            "progress_ratio": options.progress_ratio,
+            "num_bins": num_bins,
+            "stride": options.stride,
+        }
+
+    @classmethod
+    def from_options(
+        cls, options: MonitorOptions, num_envs: int, expected_progress_per_step, num_bins: int | None = None
+    ) -> ProgressMonitor:
+        """The monitor ``options`` describe, at the given rate (a float or one per env)."""
+        return cls(num_envs=num_envs, **cls.options_kwargs(options, expected_progress_per_step, num_bins))
+
+    needs_values = True
+    detects_failures = True
+
+    def readings(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Per env: the last value mean, delta upper bound (NaN where not judged) and the threshold."""
+        return self.last_value_mean, self.last_upper_bound, self.threshold
 
     @property
     def threshold(self) -> Tensor:
@@ -166,3 +254,51 @@ class ProgressMonitor:
         self._count[ids] = 0
         self.last_upper_bound[ids] = float("nan")
         self.last_value_mean[ids] = float("nan")
+
+
+class IntervalRecovery:
+    """The paper's interval-recovery baseline: trigger every ``interval`` steps of an attempt, per env.
+
+    The paper tunes ``interval`` as the mean expert episode length plus a buffer (appendix "More Details on
+    Ablations"). It reads no values, and its triggers are not failures (nothing is remembered for skew).
+    """
+
+    needs_values = False
+    detects_failures = False
+    stride = 1
+
+    def __init__(self, interval: int, num_envs: int = 1) -> None:
+        if not isinstance(interval, int) or interval < 1:
+            raise ValueError(f"interval must be an integer >= 1, got {interval!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.interval, self.num_envs = interval, num_envs
+        self._count = torch.zeros(num_envs, dtype=torch.long)
+        self._nan = torch.full((num_envs,), float("nan"))
+
+    @property
+    def steps_in_attempt(self) -> Tensor:
+        return self._count.clone()
+
+    def update(self, p: Tensor | None = None, active: Tensor | None = None, judge: Tensor | None = None) -> Tensor:
+        """Count one step for the active envs (``p`` is not read); ``judge`` says which may trigger now."""
+        if active is None:
+            active = torch.ones(self.num_envs, dtype=torch.bool)
+        active = torch.as_tensor(active, dtype=torch.bool).cpu()
+        if active.shape != (self.num_envs,):
+            raise ValueError(f"active must have shape ({self.num_envs},), got {tuple(active.shape)}")
+        self._count[active] += 1
+        triggered = active & (self._count >= self.interval)
+        if judge is not None:
+            triggered &= torch.as_tensor(judge, dtype=torch.bool).cpu()
+        self._count[triggered] = 0
+        return triggered
+
+    def idle(self) -> None:
+        """Nothing to clear: the interval keeps no readings."""
+
+    def readings(self) -> tuple[Tensor, Tensor, Tensor]:
+        return self._nan, self._nan, self._nan
+
+    def reset(self, env_ids=None) -> None:
+        self._count[env_index(env_ids, self.num_envs, self._count.device)] = 0

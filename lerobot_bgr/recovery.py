@@ -1,20 +1,44 @@
-"""Recovery primitives and the interval-recovery baseline, per env and batched.
+"""The open-loop retract and the recovery interface, per env and batched.
 
 The paper leaves the recovery open ("as simple as lifting the end-effector away from the object",
 Section 3.4). :class:`RetractRecovery` is that retract: open the gripper, lift, go to a home pose, all as
-absolute end-effector targets in the env's raw action space.
+absolute end-effector targets in the env's raw action space. :class:`Recovery` is what the step loop asks of
+it and of :class:`~lerobot_bgr.closed_loop.ClosedLoopRecovery`: both start from the observed state and the
+last action, and both are stepped with the observed state, so the loop never asks which one it holds.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import torch
 from torch import Tensor
 
-from lerobot_bgr.monitor import env_index
+from lerobot_bgr.batch import env_index
 from lerobot_bgr.rotations import quat_slerp, quat_to_rotvec, rotvec_to_quat
+
+if TYPE_CHECKING:
+    from lerobot_bgr.action_space import ActionSpace
+
+
+class Recovery(Protocol):
+    """What the step loop asks of a recovery, per env."""
+
+    num_envs: int
+    outcomes: list[str | None]  # per env: how its last recovery ended (None: not known)
+
+    @property
+    def active(self) -> Tensor: ...  # [num_envs] bool: still recovering
+
+    def track(self, state: Tensor, env_ids=None) -> None: ...  # the acting envs' observed states
+
+    def start(self, env_ids, state: Tensor, last_action: Tensor | None = None) -> None: ...
+
+    def next_action(self, env_ids, state: Tensor) -> Tensor: ...
+
+    def cancel(self, env_ids=None) -> None: ...
 
 
 class LocalRetries:
@@ -96,6 +120,7 @@ class RetractRecovery:
         settle_steps: int = 5,
         local_retries: int = 0,
         local_lift_height: float = 0.05,
+        space: ActionSpace | None = None,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -126,9 +151,31 @@ class RetractRecovery:
         self.local = LocalRetries(num_envs, local_retries, local_lift_height)
         if local_retries and self.layout.lift_axis is None:
             raise ValueError("local re-grasps lift along the lift axis; this action layout has none")
+        self.space = space
+        self.outcomes: list[str | None] = [None] * num_envs  # an open-loop plan does not observe how it ended
         self._plan = torch.zeros(num_envs, self.max_len, self.layout.action_dim)
         self._length = torch.zeros(num_envs, dtype=torch.long)
         self._cursor = torch.zeros(num_envs, dtype=torch.long)
+
+    @classmethod
+    def for_space(cls, num_envs: int, space: ActionSpace, **kwargs) -> RetractRecovery:
+        """A retract in ``space``'s absolute end-effector actions, started from observed states (:meth:`start`)."""
+        if space.kind != "absolute_ee":
+            raise ValueError(
+                f"the open-loop retract commands absolute end-effector targets; {space.kind} actions need the "
+                f"closed-loop recovery"
+            )
+        layout = ActionLayout(
+            action_dim=space.action_dim,
+            position=(min(space.position), max(space.position) + 1),
+            rotation=space.rotation,
+            gripper=space.gripper,
+            gripper_open=space.gripper_open,
+            lift_axis=space.lift_axis,
+        )
+        if list(space.position) != list(range(layout.position[0], layout.position[1])):
+            raise ValueError(f"open-loop recovery needs contiguous position dims, got {space.position}")
+        return cls(num_envs, layout, space=space, **kwargs)
 
     @property
     def active(self) -> Tensor:
@@ -139,7 +186,26 @@ class RetractRecovery:
     def remaining(self) -> Tensor:
         return self._length - self._cursor
 
-    def start(
+    def track(self, state: Tensor, env_ids=None) -> None:
+        """An open-loop plan reads nothing while the robot acts."""
+
+    def start(self, env_ids, state: Tensor, last_action: Tensor | None = None) -> None:
+        """Plan the retract of the listed envs from their observed ``state`` (``[n, S]``) and last action: the
+        observed end-effector position, the observed rotation (else the last commanded one) and whether the
+        gripper was commanded closed. Needs the :class:`ActionSpace` (:meth:`for_space`)."""
+        sp = self.space
+        if sp is None:
+            raise ValueError("start() reads observed states through an ActionSpace: build with for_space(), or plan()")
+        state = torch.as_tensor(state).float()
+        rot = None
+        if sp.rotation is not None:
+            rot = sp.observed_rotation(state)
+            if rot is None:
+                rot = last_action[:, sp.rotation[0] : sp.rotation[1]] if last_action is not None else None
+                rot = torch.zeros(len(state), 3) if rot is None else rot
+        self.plan(env_ids, sp.observed_position(state), rot, sp.gripper_closed(last_action))
+
+    def plan(
         self, env_ids, eef_pos: Tensor, eef_rot: Tensor | None = None, gripper_closed: Tensor | None = None
     ) -> None:
         """Plan the retract of the listed envs from their current pose (``[n, position_dim]``, ``[n, 3]``)."""
@@ -212,12 +278,13 @@ class RetractRecovery:
         self._length[ids] = length - torch.where(closed, 0, self.open_steps)
         self._cursor[ids] = 0
 
-    def next_action(self, env_ids=None) -> Tensor:
-        """The next recovery action of each listed env (``[n, action_dim]``); advances their cursors."""
+    def next_action(self, env_ids=None, state: Tensor | None = None) -> Tensor:
+        """The next recovery action of each listed env (``[n, action_dim]``; ``state`` is not read: the plan is
+        open loop); advances their cursors."""
         ids = env_index(env_ids, self.num_envs, self._plan.device)
         if not self.active[ids].all():
             idle = ids[~self.active[ids]].tolist()
-            raise ValueError(f"envs {idle} are not recovering; call start() first")
+            raise ValueError(f"envs {idle} are not recovering; call start() or plan() first")
         out = self._plan[ids, self._cursor[ids]]
         self._cursor[ids] += 1
         return out
@@ -228,39 +295,3 @@ class RetractRecovery:
         self._length[ids] = 0
         self._cursor[ids] = 0
         self.local.reset(ids)
-
-
-class IntervalRecovery:
-    """The paper's interval-recovery baseline: trigger every ``interval`` steps of an attempt, per env.
-
-    The paper tunes ``interval`` as the mean expert episode length plus a buffer (appendix "More Details on
-    Ablations"). Same ``update`` / ``reset`` interface as :class:`~lerobot_bgr.monitor.ProgressMonitor`, so a
-    policy can swap the trigger rule without other changes.
-    """
-
-    def __init__(self, interval: int, num_envs: int = 1) -> None:
-        if not isinstance(interval, int) or interval < 1:
-            raise ValueError(f"interval must be an integer >= 1, got {interval!r}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.interval, self.num_envs = interval, num_envs
-        self._count = torch.zeros(num_envs, dtype=torch.long)
-
-    @property
-    def steps_in_attempt(self) -> Tensor:
-        return self._count.clone()
-
-    def update(self, p: Tensor | None = None, active: Tensor | None = None) -> Tensor:
-        """Count one step for the active envs; ``p`` (value distributions) is accepted and ignored."""
-        if active is None:
-            active = torch.ones(self.num_envs, dtype=torch.bool)
-        active = torch.as_tensor(active, dtype=torch.bool).cpu()
-        if active.shape != (self.num_envs,):
-            raise ValueError(f"active must have shape ({self.num_envs},), got {tuple(active.shape)}")
-        self._count[active] += 1
-        triggered = active & (self._count >= self.interval)
-        self._count[triggered] = 0
-        return triggered
-
-    def reset(self, env_ids=None) -> None:
-        self._count[env_index(env_ids, self.num_envs, self._count.device)] = 0

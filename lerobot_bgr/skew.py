@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor
+
+from lerobot_bgr.rules import AVOID_RULES, check_rule
 
 
 def _check_finite(x: Tensor, name: str) -> None:
@@ -11,14 +16,33 @@ def _check_finite(x: Tensor, name: str) -> None:
         raise ValueError(f"{name} contains NaN or inf")
 
 
-# Which points of a candidate Eq. (skew) compares with the failure points (see :func:`strategy_points`).
-SKEW_POINTS = ("chunk", "end", "heading")
-# Which detected failures enter the avoidance set: "all" (the paper's Algorithm 1) or, beyond it, only those
-# that look like a failed strategy rather than a failed execution of one (docs/decisions.md): "before_grasp",
-# attempts cut before they commanded a grasp (the approach failed); "obstructed", attempts in which the robot
-# lagged its commanded position by more than a set distance (something held it back, e.g. a blocked handle).
-# The others are retried without being avoided: the same strategy may work on another draw.
-AVOID_RULES = ("all", "before_grasp", "obstructed")
+def _end(points: Tensor) -> Tensor:
+    if points.ndim < 2 or points.shape[-2] == 0:
+        raise ValueError(f"points must be [..., H, D] with H >= 1, got shape {tuple(points.shape)}")
+    return points[..., -1:, :]
+
+
+def _heading(points: Tensor, heading_gain: float) -> Tensor:
+    if not heading_gain >= 0:
+        raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
+    end = _end(points)
+    return end + heading_gain * (end - points[..., :1, :])
+
+
+# Which points of a candidate Eq. (skew) compares with the failure points: name -> (points [..., H, D], heading
+# gain) -> the judged points [..., H', D] (see :func:`strategy_points`). A new rule is one entry and one test.
+SKEW_POINTS: dict[str, Callable[[Tensor, float], Tensor]] = {
+    "chunk": lambda points, gain: points,  # the paper: every point the chunk covers
+    "end": lambda points, gain: _end(points),
+    "heading": _heading,
+}
+
+
+def remember_mask(rule: str, grasped: Tensor, lag: Tensor, obstruction_lag: float | None) -> Tensor | None:
+    """Which triggers enter the avoidance set under ``skew.avoid=rule``; None for the paper's ``all``."""
+    return check_rule(AVOID_RULES, rule, "--policy.skew.avoid", obstruction_lag=obstruction_lag).mask(
+        grasped, lag, obstruction_lag
+    )
 
 
 def strategy_points(points: Tensor, mode: str = "chunk", heading_gain: float = 1.0) -> Tensor:
@@ -30,18 +54,52 @@ def strategy_points(points: Tensor, mode: str = "chunk", heading_gain: float = 1
     last point on along the chunk's first-to-last displacement by ``heading_gain`` times its length, i.e. where
     the candidate leads if the motion goes on (``heading_gain=0`` is ``end``).
     """
-    if mode == "chunk":
-        return points
-    if points.ndim < 2 or points.shape[-2] == 0:
-        raise ValueError(f"points must be [..., H, D] with H >= 1, got shape {tuple(points.shape)}")
-    end = points[..., -1:, :]
-    if mode == "end":
-        return end
-    if mode == "heading":
-        if not heading_gain >= 0:
-            raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
-        return end + heading_gain * (end - points[..., :1, :])
-    raise ValueError(f"unknown skew points {mode!r}; expected one of {SKEW_POINTS}")
+    if mode not in SKEW_POINTS:
+        raise ValueError(f"unknown skew points {mode!r}; expected one of {', '.join(SKEW_POINTS)}")
+    return SKEW_POINTS[mode](points, heading_gain)
+
+
+@dataclass
+class SkewOptions:
+    """How Eq. (skew) picks among the N candidates (``BGRConfig.skew``: flags ``--policy.skew.*``)."""
+
+    # per position dim, distances are divided by this; None: 1 for end-effector kinds, and for joints the
+    # range (max - min) of each joint over the base policy's training data (joints differ in reach)
+    scale: tuple[float, ...] | None = None
+    # which points of a candidate are compared with the failure points (SKEW_POINTS): "chunk" = all the executed
+    # points (the paper's Eq. skew); beyond the paper, "end" = its last point only, "heading" = that point moved
+    # on along the chunk's displacement by heading_gain times its length (where the candidate is going)
+    points: str = "chunk"
+    # "heading" only: how far past the chunk's end, in chunk lengths (0 is "end")
+    heading_gain: float = 1.0
+    # beyond the paper: None = Eq. (skew), the candidate farthest from the failures; a distance (in the scaled
+    # units above, metres for end-effector kinds) = the first of the N i.i.d. candidates whose judged points all
+    # stay that far from every failure point (a typical draw that avoids them), the farthest only if none does
+    min_distance: float | None = None
+    # beyond the paper: None = every chunk after a failure is skewed (Algorithm 1); k = only the first k chunks of
+    # each attempt (after each recovery) draw N candidates, the rest of the attempt one, as the base would: the
+    # strategy is picked where the attempt sets out, its execution left to the base (docs/decisions.md)
+    first_chunks: int | None = None
+    # which detected failures are remembered and avoided (AVOID_RULES): "all" (the paper); beyond it, only those
+    # that look like a failed strategy, the rest retried freely as failed executions ("before_grasp" needs a
+    # gripper dim, "obstructed" action_space.obstruction_lag)
+    avoid: str = "all"
+
+    def validate(self, *, has_gripper: bool | None = None, obstruction_lag=...) -> None:
+        """Each field's own check, and the avoid rule against the robot where that is known."""
+        if self.scale is not None and not all(s > 0 for s in self.scale):
+            raise ValueError(f"--policy.skew.scale must hold numbers > 0, got {list(self.scale)}")
+        if self.points not in SKEW_POINTS:
+            raise ValueError(f"--policy.skew.points must be one of {', '.join(SKEW_POINTS)}, got {self.points!r}")
+        if not self.heading_gain >= 0:
+            raise ValueError(f"--policy.skew.heading_gain must be >= 0, got {self.heading_gain}")
+        if self.min_distance is not None and not self.min_distance > 0:
+            raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
+        if self.first_chunks is not None and not self.first_chunks >= 1:
+            raise ValueError(f"--policy.skew.first_chunks must be >= 1, got {self.first_chunks}")
+        check_rule(
+            AVOID_RULES, self.avoid, "--policy.skew.avoid", has_gripper=has_gripper, obstruction_lag=obstruction_lag
+        )
 
 
 def candidate_clearance(candidates: Tensor, avoid: Tensor, avoid_mask: Tensor | None = None) -> Tensor:

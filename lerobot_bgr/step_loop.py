@@ -9,10 +9,13 @@ which of a candidate's points are judged: all of them, the paper's, or beyond it
 ``avoid`` which failures are remembered: all, the paper's, or beyond it only those that came before the
 attempt commanded a grasp, or those in which the robot lagged its commands by over ``obstruction_lag``;
 ``judge`` whether the test stops once an attempt commands a grasp (unless the robot lags), beyond it;
-``first_chunks``, beyond it, how many chunks of each attempt after a failure are skewed, the rest drawn once).
+``first_chunks``, beyond it, how many chunks of each attempt after a failure are skewed, the rest drawn once:
+all in :class:`~lerobot_bgr.skew.SkewOptions`, the judge rule in :data:`~lerobot_bgr.monitor.JUDGE_RULES`).
 
-The loop runs no model: the caller passes value distributions and a ``sample(env_ids, counts)`` function
-that returns raw action chunks. The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
+The loop runs no model: the caller passes a ``values(due)`` function that returns the value distributions of
+the envs due a score (the controller's stride decides which) and a ``sample(env_ids, counts)`` function that
+returns raw action chunks; how many chunks each env draws is decided here (:meth:`BGRStepLoop.num_candidates`).
+The LeRobot ``bgr`` policy, the synthetic world of :mod:`lerobot_bgr.synthetic`
 and the rerun view all go through :meth:`BGRStepLoop.step`, so they cannot drift apart.
 """
 
@@ -25,13 +28,14 @@ import torch
 from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
-from lerobot_bgr.algorithm import JUDGE_RULES, BGRController
-from lerobot_bgr.closed_loop import ClosedLoopRecovery
-from lerobot_bgr.recovery import RetractRecovery
-from lerobot_bgr.skew import AVOID_RULES, SKEW_POINTS, strategy_points
+from lerobot_bgr.algorithm import BGRController
+from lerobot_bgr.monitor import JUDGE_RULES, judge_mask
+from lerobot_bgr.rules import check_rule
+from lerobot_bgr.skew import SkewOptions, remember_mask, strategy_points
 from lerobot_bgr.telemetry import StepRecord
 
 SampleFn = Callable[[Tensor, Tensor], Tensor]  # (env_ids [n], counts [n]) -> raw chunks [sum(counts), H, A]
+ValuesFn = Callable[[Tensor], "Tensor | None"]  # due [E] bool -> value distributions [E, B] (rows of due read)
 
 
 @dataclass
@@ -48,29 +52,6 @@ class StepOutput:
     points: Tensor | None  # [sum(counts), H, P] where each candidate takes the robot (state units)
     chosen: Tensor  # [E] index of the executed candidate, -1 where none was sampled
     records: list[StepRecord]
-
-
-def judge_mask(rule: str, grasped: Tensor, lag: Tensor, obstruction_lag: float | None) -> Tensor | None:
-    """Where the progress test may trigger under ``judge=rule`` (``grasped``, ``lag``: the attempt's signals,
-    as :class:`StepRecord` keeps them); None for the paper's ``always`` (everywhere)."""
-    if rule not in JUDGE_RULES:
-        raise ValueError(f"unknown judge rule {rule!r}; expected one of {JUDGE_RULES}")
-    if rule == "before_grasp":
-        return ~grasped
-    if rule == "before_grasp_or_obstructed":
-        return ~grasped | (lag > obstruction_lag)
-    return None
-
-
-def remember_mask(rule: str, grasped: Tensor, lag: Tensor, obstruction_lag: float | None) -> Tensor | None:
-    """Which triggers enter the avoidance set under ``skew.avoid=rule``; None for the paper's ``all``."""
-    if rule not in AVOID_RULES:
-        raise ValueError(f"unknown avoid rule {rule!r}; expected one of {AVOID_RULES}")
-    if rule == "before_grasp":
-        return ~grasped
-    if rule == "obstructed":
-        return lag > obstruction_lag
-    return None
 
 
 def attempt_signals(space: ActionSpace, actions: Tensor, states: Tensor) -> tuple[Tensor, Tensor]:
@@ -107,12 +88,8 @@ class BGRStepLoop:
         *,
         chunk_size: int,
         num_samples: int,
+        skew: SkewOptions | None = None,
         skew_scale: Sequence[float] | Tensor | None = None,
-        skew_points: str = "chunk",
-        heading_gain: float = 1.0,
-        min_distance: float | None = None,
-        first_chunks: int | None = None,
-        avoid: str = "all",
         judge: str = "always",
         obstruction_lag: float | None = None,
     ) -> None:
@@ -120,42 +97,21 @@ class BGRStepLoop:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         if num_samples < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}")
-        if skew_points not in SKEW_POINTS:
-            raise ValueError(f"unknown skew points {skew_points!r}; expected one of {SKEW_POINTS}")
-        if not heading_gain >= 0:
-            raise ValueError(f"heading_gain must be >= 0, got {heading_gain}")
-        if min_distance is not None and not min_distance > 0:
-            raise ValueError(f"min_distance must be > 0, got {min_distance}")
-        if first_chunks is not None and not first_chunks >= 1:
-            raise ValueError(f"first_chunks must be >= 1, got {first_chunks}")
-        if avoid not in AVOID_RULES:
-            raise ValueError(f"unknown avoid rule {avoid!r}; expected one of {AVOID_RULES}")
-        if judge not in JUDGE_RULES:
-            raise ValueError(f"unknown judge rule {judge!r}; expected one of {JUDGE_RULES}")
-        for name, rule in (("avoid", avoid), ("judge", judge)):
-            if "obstructed" in rule and not (obstruction_lag is not None and obstruction_lag > 0):
-                raise ValueError(f"{name}={rule!r} needs an obstruction_lag > 0 (state units), got {obstruction_lag}")
-            if rule.startswith("before_grasp") and space.gripper is None:
-                raise ValueError(
-                    f"{name}='before_grasp' needs a gripper dim in the action space, to tell when a grasp began"
-                )
+        skew = skew or SkewOptions()
+        has_gripper = space.gripper is not None
+        skew.validate(has_gripper=has_gripper, obstruction_lag=obstruction_lag)
+        check_rule(JUDGE_RULES, judge, "--policy.judge", has_gripper=has_gripper, obstruction_lag=obstruction_lag)
         rec = controller.recovery
-        if rec is not None and not isinstance(rec, (ClosedLoopRecovery, RetractRecovery)):
-            raise TypeError(f"unsupported recovery {type(rec).__name__}")
-        if isinstance(rec, RetractRecovery) and space.kind != "absolute_ee":
-            raise ValueError(
-                f"the open-loop retract commands absolute end-effector targets; {space.kind} actions need the "
-                f"closed-loop recovery"
-            )
+        rec_space = getattr(rec, "space", None)
+        if rec_space is not None and rec_space.kind != space.kind:
+            raise ValueError(f"the recovery acts in {rec_space.kind} actions, the loop in {space.kind}")
         scale = torch.ones(space.position_dim) if skew_scale is None else torch.as_tensor(skew_scale).float()
         if scale.shape != (space.position_dim,) or not (scale > 0).all():
             raise ValueError(f"skew scale must hold {space.position_dim} numbers > 0, got {scale.tolist()}")
         n = controller.num_envs
         self.controller, self.space, self.skew_scale = controller, space, scale
         self.chunk_size, self.num_samples = chunk_size, num_samples
-        self.skew_points, self.heading_gain, self.min_distance = skew_points, heading_gain, min_distance
-        self.first_chunks = first_chunks
-        self.avoid, self.judge, self.obstruction_lag = avoid, judge, obstruction_lag
+        self.skew, self.judge, self.obstruction_lag = skew, judge, obstruction_lag
         # per env: has the current attempt (since the episode began or the last recovery) commanded a grasp?
         self.attempt_grasped = torch.zeros(n, dtype=torch.bool)
         # per env: the largest gap in the current attempt between a commanded position and the position observed
@@ -168,6 +124,7 @@ class BGRStepLoop:
         self.queue = torch.zeros(n, chunk_size, space.action_dim)
         self.cursor = torch.full((n,), chunk_size, dtype=torch.long)  # == chunk_size: empty
         self.last_action: Tensor | None = None
+        self.last_value_probs: Tensor | None = None  # what values() returned at the last step
         # envs whose observation history must restart (they recovered): the caller's business, set here
         self.fresh = torch.ones(n, dtype=torch.bool)
 
@@ -192,28 +149,28 @@ class BGRStepLoop:
         if self.last_action is not None:
             self.last_action[ids] = 0
 
-    def _recovery_start_inputs(self, state: Tensor) -> tuple:
-        sp, last = self.space, self.last_action
-        if isinstance(self.recovery, ClosedLoopRecovery):
-            return (state, last)
-        rot = None
-        if sp.rotation is not None:
-            rot = sp.observed_rotation(state)
-            if rot is None:
-                rot = last[:, sp.rotation[0] : sp.rotation[1]] if last is not None else torch.zeros(len(state), 3)
-        return (sp.observed_position(state), rot, sp.gripper_closed(last))
+    def num_candidates(self, env_ids: Tensor) -> Tensor:
+        """How many chunks each listed env draws now (Algorithm 1, line 3): ``num_samples`` once it has a
+        failure to avoid (full BGR) and, under ``skew.first_chunks``, only in its attempt's first chunks; else 1.
+        The one place this is decided."""
+        skewing = self.controller.has_failures(env_ids)
+        if self.skew.first_chunks is not None:  # past an attempt's first chunks, the base's own single draw
+            skewing &= self.attempt_chunks[env_ids] < self.skew.first_chunks
+        return torch.where(skewing, self.num_samples, 1)
 
-    def step(self, state: Tensor, value_probs: Tensor | None, sample: SampleFn) -> StepOutput:
-        """One control step for every env: ``state`` ``[E, S]`` observed, ``value_probs`` ``[E, B]`` (or None
-        when the controller needs no values)."""
+    def step(self, state: Tensor, values: ValuesFn | Tensor | None, sample: SampleFn) -> StepOutput:
+        """One control step for every env: ``state`` ``[E, S]`` observed; ``values(due)`` returns the ``[E, B]``
+        value distributions whose ``due`` rows the controller reads now (None where none is due; a tensor or
+        None may be passed instead of the function)."""
         ctrl, sp, n = self.controller, self.space, self.num_envs
         state = torch.as_tensor(state).float()
         if state.shape[0] != n:
             raise ValueError(f"state holds {state.shape[0]} envs, the loop was built for {n}")
+        value_probs = values(ctrl.values_due) if callable(values) else values
+        self.last_value_probs = value_probs
         observed = sp.observed_position(state)
         recovery = self.recovery
-        closed_loop = isinstance(recovery, ClosedLoopRecovery)
-        if closed_loop:
+        if recovery is not None:
             recovery.track(state[~recovery.active], (~recovery.active).nonzero().flatten())
 
         if self.last_action is not None and self._prev_observed is not None and self._prev_policy.any():
@@ -224,10 +181,10 @@ class BGRStepLoop:
 
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
         grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
-        remember = remember_mask(self.avoid, grasped, lag, self.obstruction_lag)
+        remember = remember_mask(self.skew.avoid, grasped, lag, self.obstruction_lag)
         judge = judge_mask(self.judge, grasped, lag, self.obstruction_lag)
         triggered = ctrl.observe(
-            value_probs, observed / self.skew_scale, *self._recovery_start_inputs(state), remember=remember, judge=judge
+            value_probs, observed / self.skew_scale, state, self.last_action, remember=remember, judge=judge
         )
         self.cursor[triggered] = self.chunk_size
         self.attempt_grasped[triggered] = False  # the next attempt starts after the recovery
@@ -238,11 +195,10 @@ class BGRStepLoop:
         outcomes = [""] * n
         if recovering.any():
             ids = recovering.nonzero().flatten()
-            actions[ids] = recovery.next_action(ids, state[ids]) if closed_loop else recovery.next_action(ids)
+            actions[ids] = recovery.next_action(ids, state[ids])
             self.fresh[ids] = True  # the base resumes from a fresh observation history
-            if closed_loop:
-                for e in ids[~recovery.active[ids]].tolist():
-                    outcomes[e] = recovery.outcomes[e] or ""
+            for e in ids[~recovery.active[ids]].tolist():
+                outcomes[e] = recovery.outcomes[e] or ""
 
         # Lines 3-4: a chunk for every env whose queue ran out, in one batched call.
         chosen = torch.full((n,), -1, dtype=torch.long)
@@ -252,9 +208,7 @@ class BGRStepLoop:
         chunks = points = None
         if need.any():
             ids = need.nonzero().flatten()
-            counts = ctrl.num_samples_for(ids, self.num_samples)
-            if self.first_chunks is not None:  # past an attempt's first chunks, the base's own single draw
-                counts = torch.where(self.attempt_chunks[ids] < self.first_chunks, counts, 1)
+            counts = self.num_candidates(ids)
             self.attempt_chunks[ids] += 1
             chunks = sample(ids, counts).float()
             if chunks.shape[1:] != (self.chunk_size, sp.action_dim):
@@ -269,8 +223,8 @@ class BGRStepLoop:
             if skewed.any():
                 rows = (start[skewed].unsqueeze(1) + torch.arange(self.num_samples)).flatten()
                 cands = points[rows].reshape(int(skewed.sum()), self.num_samples, self.chunk_size, -1)
-                judged = strategy_points(cands, self.skew_points, self.heading_gain)
-                idx, clear = ctrl.choose(ids[skewed], judged / self.skew_scale, self.min_distance)
+                judged = strategy_points(cands, self.skew.points, self.skew.heading_gain)
+                idx, clear = ctrl.choose(ids[skewed], judged / self.skew_scale, self.skew.min_distance)
                 pick[skewed] = start[skewed] + idx
                 chosen[ids[skewed]] = idx
                 clearance[ids[skewed]] = clear

@@ -18,6 +18,8 @@ from torch import Tensor
 from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController, Mode
 from lerobot_bgr.closed_loop import ClosedLoopRecovery
+from lerobot_bgr.monitor import MonitorOptions
+from lerobot_bgr.skew import SkewOptions
 from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 
@@ -133,13 +135,11 @@ def run_episode(
         1,
         avoid_dim=2,
         recovery=recovery,
-        monitor_kwargs={"expected_progress_per_step": world.step_size, "k": k, "n_std": n_std},
+        monitor=MonitorOptions(k=k, n_std=n_std, expected_progress_per_step=world.step_size),
         interval_steps=interval_steps or world.expert_length + 20,
     )
-    loop = BGRStepLoop(
-        ctrl, space, chunk_size=world.chunk, num_samples=num_samples, skew_points=skew_points,
-        heading_gain=heading_gain,
-    )  # fmt: skip
+    skew = SkewOptions(points=skew_points, heading_gain=heading_gain)
+    loop = BGRStepLoop(ctrl, space, chunk_size=world.chunk, num_samples=num_samples, skew=skew)
     pos = torch.zeros(2)
     path, records = [pos.clone()], []
 
@@ -158,9 +158,11 @@ def run_episode(
     def sample(env_ids: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
         return world.sample_chunks(pos, int(counts[0]), pol_gen)
 
+    def values(due: torch.Tensor) -> torch.Tensor | None:
+        return world.value_distribution(pos, pol_gen).unsqueeze(0) if due.any() else None
+
     for t in range(horizon):
-        probs = world.value_distribution(pos, pol_gen).unsqueeze(0) if ctrl.needs_values else None
-        out = loop.step(pos.unsqueeze(0), probs, sample)
+        out = loop.step(pos.unsqueeze(0), values, sample)
         records.extend(out.records)
         pos = world.move(pos, out.actions[0], blocked)
         path.append(pos.clone())

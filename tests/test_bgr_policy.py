@@ -220,7 +220,7 @@ def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ck
 @pytest.mark.parametrize(
     "flags,match",
     [
-        (["--judge", "before_grasp"], "judge='before_grasp' needs a gripper dim"),
+        (["--judge", "before_grasp"], "--policy.judge=before_grasp needs a gripper dim"),
         (["--judge", "before_grasp_or_obstructed"], "needs --policy.action_space.obstruction_lag"),
     ],
 )
@@ -260,7 +260,7 @@ def test_checkpoint_is_self_contained_and_reloads(ckpts, tmp_path):
     )
     loop = loaded.make_step_loop(1)
     # nested choices reach the step loop
-    assert (loop.min_distance, loop.first_chunks, loop.space.grasp_threshold) == (0.05, 3, 0.5)
+    assert (loop.skew.min_distance, loop.skew.first_chunks, loop.space.grasp_threshold) == (0.05, 3, 0.5)
     for (k, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, msg=k)
 
@@ -355,7 +355,7 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
     "--policy.skew.avoid=before_grasp": "needs a gripper dim",  # the point robot has none
     "--policy.action_space.grasp_threshold=0": "--policy.action_space.grasp_threshold must be > 0",
     "--policy.judge=sometimes": "--policy.judge must be one of always, before_grasp, before_grasp_or_obstructed",
-    "--policy.judge=before_grasp": "judge='before_grasp' needs a gripper dim",  # the point robot has none
+    "--policy.judge=before_grasp": "--policy.judge=before_grasp needs a gripper dim",  # the point robot has none
     "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs a 'diffusion' one",
     "--policy.value_policy_path=/nonexistent": "value checkpoint /nonexistent does not exist",
 }

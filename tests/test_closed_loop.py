@@ -81,7 +81,7 @@ def test_absolute_closed_loop_reaches_home_where_the_open_loop_plan_ends_short()
     open_loop = RetractRecovery(
         1, ActionLayout(action_dim=4, rotation=None, gripper=3, gripper_open=1.0), home_position=HOME.tolist()
     )
-    open_loop.start([0], arm.pos.unsqueeze(0), None, torch.tensor([True]))
+    open_loop.plan([0], arm.pos.unsqueeze(0), None, torch.tensor([True]))
     while open_loop.active[0]:
         arm.step_absolute(open_loop.next_action([0])[0])
     short = float((arm.pos - HOME).norm())
@@ -227,16 +227,16 @@ def test_open_loop_local_regrasp_plans_lift_and_hold_only():
         1, layout, home_position=HOME.tolist(), home_rotation=[3.0, 0.0, 0.0], local_retries=1, settle_steps=5
     )
     pos, rot = torch.tensor([[0.3, 0.2, 0.85]]), torch.tensor([[2.9, 0.1, 0.0]])
-    rec.start([0], pos, rot, torch.tensor([True]))
+    rec.plan([0], pos, rot, torch.tensor([True]))
     assert int(rec.remaining[0]) == rec.open_steps + rec.lift_steps + rec.settle_steps
     plan = torch.stack([rec.next_action([0])[0] for _ in range(int(rec.remaining[0]))])
     torch.testing.assert_close(plan[-1, :3], torch.tensor([0.3, 0.2, 0.90]))
     torch.testing.assert_close(plan[:, 3:6], rot.expand(len(plan), 3))
     assert (plan[:, :2] - pos[0, :2]).abs().max() < 1e-6 and (plan[:, 6] == -1.0).all()
-    rec.start([0], plan[-1:, :3], rot, torch.tensor([False]))
+    rec.plan([0], plan[-1:, :3], rot, torch.tensor([False]))
     full = torch.stack([rec.next_action([0])[0] for _ in range(int(rec.remaining[0]))])
     assert len(full) == rec.lift_steps + rec.home_steps + rec.settle_steps
     torch.testing.assert_close(full[-1, :3], HOME)
     rec.cancel([0])
-    rec.start([0], pos, rot, torch.tensor([True]))
+    rec.plan([0], pos, rot, torch.tensor([True]))
     assert int(rec.remaining[0]) == rec.open_steps + rec.lift_steps + rec.settle_steps

@@ -134,7 +134,7 @@ def test_rows_of_envs_not_judged_are_not_read():
     "kwargs, match",
     [
         ({"k": 0}, "k must"),
-        ({"k": 10, "stride": 3}, "divides k=10"),
+        ({"k": 10, "stride": 3}, "divide --policy.k=10"),
         ({"stride": 0}, "stride must"),
         ({"num_envs": 0}, "num_envs"),
         ({"expected_progress_per_step": 0.0}, r"\(0, 1\]"),

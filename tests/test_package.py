@@ -187,14 +187,16 @@ def test_help_of_the_console_script_and_of_every_subcommand_imports_neither_torc
     assert res.stdout.strip() == "[]"
 
 
-def test_calibrates_judge_help_names_every_rule(capsys):
-    from lerobot_bgr.algorithm import JUDGE_RULES
+def test_calibrates_judge_flag_takes_the_policys_rules_and_refuses_others(capsys):
+    """``calibrate --judge`` accepts what ``--policy.judge`` accepts (one table), and names them on a typo."""
+    from lerobot_bgr.rules import JUDGE_RULES
     from lerobot_bgr_tools.cli import main
 
-    with pytest.raises(SystemExit):
-        main(["calibrate", "--help"])
-    out = " ".join(capsys.readouterr().out.split())
-    assert all(rule in out for rule in JUDGE_RULES)
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--env", "bgr_caddy", "--base", "x", "--value", "y", "--judge", "befor_grasp"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'befor_grasp'" in err and all(repr(rule) in err for rule in JUDGE_RULES)
 
 
 def test_the_console_scripts_own_help_lists_every_subcommand_in_plain_text(capsys):

@@ -21,7 +21,7 @@ def test_retract_opens_lifts_then_goes_home():
     rec = RetractRecovery(
         2, lift_height=0.1, home_position=home, open_steps=3, lift_steps=4, home_steps=5, settle_steps=2
     )
-    rec.start(
+    rec.plan(
         [0, 1], torch.tensor([[0.1, 0.2, 0.9], [0.3, -0.1, 0.85]]), torch.zeros(2, 3), torch.tensor([True, False])
     )
     a0, a1 = drain(rec, 0), drain(rec, 1)
@@ -42,7 +42,7 @@ def test_retract_interpolates_orientation_to_home():
     target = torch.tensor([3 * math.pi / 4, 0.0, 0.0])  # (pi itself has two rotation vectors)
     rec = RetractRecovery(1, home_rotation=target, open_steps=0, lift_steps=1, home_steps=4, settle_steps=1)
     start = torch.tensor([[math.pi / 2, 0.0, 0.0]])
-    rec.start([0], torch.zeros(1, 3), start)
+    rec.plan([0], torch.zeros(1, 3), start)
     acts = drain(rec, 0)
     angles = [float(a[3]) for a in acts]
     assert angles[0] == pytest.approx(math.pi / 2)
@@ -58,14 +58,14 @@ def test_rotvec_quat_round_trip():
 
 def test_layout_without_rotation_and_bad_input():
     rec = RetractRecovery(1, ActionLayout(action_dim=3, rotation=None, gripper=None), home_position=(0, 0, 0))
-    rec.start([0], torch.tensor([[1.0, 1.0, 0.0]]))
+    rec.plan([0], torch.tensor([[1.0, 1.0, 0.0]]))
     assert rec.next_action([0]).shape == (1, 3)
     with pytest.raises(ValueError, match="out of range"):
         ActionLayout(action_dim=4)
     with pytest.raises(ValueError, match="eef_rot is required"):
-        RetractRecovery(1).start([0], torch.zeros(1, 3))
+        RetractRecovery(1).plan([0], torch.zeros(1, 3))
     with pytest.raises(ValueError, match="NaN"):
-        RetractRecovery(1).start([0], torch.tensor([[float("nan"), 0, 0]]), torch.zeros(1, 3))
+        RetractRecovery(1).plan([0], torch.tensor([[float("nan"), 0, 0]]), torch.zeros(1, 3))
 
 
 def test_interval_triggers_every_interval_steps_per_env():

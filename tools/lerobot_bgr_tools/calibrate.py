@@ -18,6 +18,8 @@ import json
 from pathlib import Path
 from types import SimpleNamespace
 
+from lerobot_bgr.rules import JUDGE_RULES
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from lerobot_bgr_envs.tasks import TASKS
@@ -53,9 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--judge",
         default="always",
-        help="the --policy.judge rule the ratio is for (always, before_grasp, before_grasp_or_obstructed): each "
-        "successful rollout is scored only at the steps that rule lets the monitor trigger at (default: always, "
-        "the paper's)",
+        choices=list(JUDGE_RULES),
+        help=f"the --policy.judge rule the ratio is for ({', '.join(JUDGE_RULES)}): each successful rollout is "
+        "scored only at the steps that rule lets the monitor trigger at (default: always, the paper's)",
     )
     parser.add_argument(
         "--obstruction-lag",
@@ -125,10 +127,6 @@ def calibration_record(
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
     :func:`calibrate_from_rollouts`)."""
-    from lerobot_bgr.algorithm import JUDGE_RULES  # checked here: the parser is built without torch
-
-    if args.judge not in JUDGE_RULES:
-        raise SystemExit(f"--judge: unknown rule {args.judge!r}; expected one of {', '.join(JUDGE_RULES)}")
     if args.rollouts is not None:
         given = [f for f, v in (("--episodes", args.episodes), ("--seed", args.seed), ("--horizon", args.horizon))
                  if v is not None]  # fmt: skip

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,9 +10,12 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-from lerobot_bgr.algorithm import JUDGE_RULES, MODES, STRIDE_PHASES
+from lerobot_bgr.algorithm import MODES
+from lerobot_bgr.monitor import MonitorOptions
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
-from lerobot_policy_bgr.bgr.geometry import ActionSpaceConfig, RecoveryConfig, SkewConfig
+from lerobot_bgr.recovery_options import RecoveryOptions
+from lerobot_bgr.skew import SkewOptions
+from lerobot_policy_bgr.bgr.geometry import ActionSpaceConfig
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 from lerobot_policy_bgr.checkpoint_safety import is_local
 
@@ -107,8 +109,8 @@ class BGRConfig(PreTrainedConfig):
     record_values: bool = False
 
     action_space: ActionSpaceConfig = field(default_factory=ActionSpaceConfig)
-    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
-    skew: SkewConfig = field(default_factory=SkewConfig)
+    recovery: RecoveryOptions = field(default_factory=RecoveryOptions)
+    skew: SkewOptions = field(default_factory=SkewOptions)
 
     rerun: str | None = None  # None (off), "spawn", "save:<file.rrd>" or "connect:<host:port>"
     rerun_env: int = 0  # which env of a vectorised eval to stream
@@ -175,38 +177,17 @@ class BGRConfig(PreTrainedConfig):
             raise ValueError(f"--policy.telemetry_max_records must be >= 1, got {self.telemetry_max_records}")
         if self.num_samples < 1:
             raise ValueError(f"--policy.num_samples must be >= 1, got {self.num_samples}")
-        if self.k < 1:
-            raise ValueError(f"--policy.k must be >= 1, got {self.k}")
-        if self.value_stride < 1 or self.k % self.value_stride:
-            raise ValueError(
-                f"--policy.value_stride must be >= 1 and divide --policy.k={self.k}, got {self.value_stride}"
-            )
-        if self.value_stride_phase not in STRIDE_PHASES:
-            phases = ", ".join(STRIDE_PHASES)
-            raise ValueError(f"--policy.value_stride_phase must be one of {phases}, got {self.value_stride_phase!r}")
-        if self.judge not in JUDGE_RULES:
-            raise ValueError(f"--policy.judge must be one of {', '.join(JUDGE_RULES)}, got {self.judge!r}")
-        for flag, rule in (("--policy.judge", self.judge), ("--policy.skew.avoid", self.skew.avoid)):
-            if "obstructed" in rule and self.action_space.obstruction_lag is None:
-                raise ValueError(f"{flag}={rule} needs --policy.action_space.obstruction_lag (state units, e.g. m)")
-        if not (math.isfinite(self.n_std) and self.n_std >= 0):
-            raise ValueError(f"--policy.n_std must be a finite number >= 0, got {self.n_std}")
-        if not (math.isfinite(self.progress_ratio) and self.progress_ratio > 0):
-            raise ValueError(f"--policy.progress_ratio must be a finite number > 0, got {self.progress_ratio}")
-        rate = self.expected_progress_per_step
-        if rate is not None and not 0 < rate <= 1:
-            raise ValueError(f"--policy.expected_progress_per_step must lie in (0, 1], got {rate}")
+        self.monitor_options().validate(obstruction_lag=self.action_space.obstruction_lag)
         if self.interval_steps is not None and self.interval_steps < 1:
             raise ValueError(f"--policy.interval_steps must be >= 1, got {self.interval_steps}")
-        if self.max_recoveries is not None and self.max_recoveries < 0:
-            raise ValueError(f"--policy.max_recoveries must be >= 0, got {self.max_recoveries}")
         if self.base_num_inference_steps is not None and self.base_num_inference_steps < 1:
             raise ValueError(f"--policy.base_num_inference_steps must be >= 1, got {self.base_num_inference_steps}")
         steps = self.candidate_num_inference_steps
         if steps is not None and steps < 1:
             raise ValueError(f"--policy.candidate_num_inference_steps must be >= 1, got {steps}")
-        for part in (self.action_space, self.recovery, self.skew):
+        for part in (self.action_space, self.recovery):
             part.validate()
+        self.skew.validate(obstruction_lag=self.action_space.obstruction_lag)
         if self.recovery.mode == "open_loop" and self.action_space.type != "absolute_ee":
             raise ValueError(
                 f"--policy.recovery.mode=open_loop plays a fixed plan of absolute end-effector targets; "
@@ -220,6 +201,19 @@ class BGRConfig(PreTrainedConfig):
             )
         if self.value.num_bins != self.num_bins:
             raise ValueError(f"the value head has {self.value.num_bins} bins, the bgr config expects {self.num_bins}")
+
+    def monitor_options(self) -> MonitorOptions:
+        """The progress test's options as these flat flags set them (the core checks them)."""
+        return MonitorOptions(
+            k=self.k,
+            n_std=self.n_std,
+            progress_ratio=self.progress_ratio,
+            expected_progress_per_step=self.expected_progress_per_step,
+            stride=self.value_stride,
+            stride_phase=self.value_stride_phase,
+            judge=self.judge,
+            max_recoveries=self.max_recoveries,
+        )
 
     @property
     def trains_base(self) -> bool:
@@ -254,7 +248,7 @@ class BGRConfig(PreTrainedConfig):
         """Checked against the env/dataset features when the policy is built (see ``BGRPolicy``)."""
 
 
-_PARTS = {"action_space": ActionSpaceConfig, "recovery": RecoveryConfig, "skew": SkewConfig}
+_PARTS = {"action_space": ActionSpaceConfig, "recovery": RecoveryOptions, "skew": SkewOptions}
 
 
 def make_bgr_config(*layers: dict, **fields) -> BGRConfig:

@@ -1,10 +1,10 @@
-"""The nested parts of ``BGRConfig`` that describe the robot: action space, recovery, skew.
+"""``BGRConfig.action_space``: how the base's actions relate to the robot, and the check of it against the demos.
 
-Each part mirrors a core type (:class:`lerobot_bgr.action_space.ActionSpace`,
-:class:`lerobot_bgr.closed_loop.ClosedLoopRecovery` / :class:`lerobot_bgr.recovery.RetractRecovery`, the skew
-scale of :class:`lerobot_bgr.step_loop.BGRStepLoop`), checks itself in ``validate()`` (called when the policy
-is built, so the message reaches the CLI user; draccus hides errors raised while it parses) and builds its
-core object once the action and state sizes are known.
+It mirrors the core :class:`lerobot_bgr.action_space.ActionSpace`, checks itself in ``validate()`` (called when
+the policy is built, so the message reaches the CLI user; draccus hides errors raised while it parses) and
+builds the core object once the action and state sizes are known. (The other nested parts, ``recovery`` and
+``skew``, are the core's own option types: :class:`lerobot_bgr.recovery_options.RecoveryOptions`,
+:class:`lerobot_bgr.skew.SkewOptions`.)
 
 Fields left at ``None`` are derived, so that the common conventions need no flags:
 
@@ -30,14 +30,6 @@ from dataclasses import dataclass
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_bgr.action_space import ACTION_SPACES, ActionSpace
-from lerobot_bgr.skew import AVOID_RULES, SKEW_POINTS
-
-RECOVERY_MODES = ("closed_loop", "open_loop")
-# Closed-loop bounds per unit: metres for end-effector kinds, radians for joints.
-_CLOSED_LOOP_DEFAULTS = {
-    "ee": {"max_step": 0.02, "tolerance": 0.01, "max_tracking_error": 0.05},
-    "joint": {"max_step": 0.05, "tolerance": 0.03, "max_tracking_error": 0.25},
-}
 
 
 @dataclass
@@ -179,96 +171,3 @@ def check_ranges(space: ActionSpace, action_stats: dict, state_stats: dict, stat
                 f"(--policy.action_space.type=delta_ee) Other state dims? (--policy.action_space.state_position_dims) "
                 f"(--policy.action_space.check_ranges=false skips this check)"
             )
-
-
-@dataclass
-class RecoveryConfig:
-    """How the robot is driven home after a trigger (closed loop by default; see lerobot_bgr.closed_loop)."""
-
-    mode: str = "closed_loop"  # or "open_loop": the fixed retract plan of earlier versions (absolute_ee only)
-    home_position: tuple[float, ...] | None = None  # state units; None: the demos' mean start state
-    home_rotation: tuple[float, ...] | None = None  # axis-angle (absolute_ee with rotation); None: keep it
-    lift_height: float = 0.10  # retreat along the lift axis before going home (EE kinds with a lift axis)
-    open_steps: int = 5  # steps holding still while the gripper opens (only if it was commanded closed)
-    settle_steps: int = 5  # steps holding the home pose once reached
-    # closed loop (None: 0.02 / 0.01 / 0.05 m for end-effector kinds, 0.05 / 0.03 / 0.25 rad for joints)
-    max_step: float | None = None  # largest commanded move per step
-    tolerance: float | None = None  # home is reached within this distance
-    max_tracking_error: float | None = None  # the robot is "not following" beyond this lag ...
-    tracking_patience: int = 5  # ... for this many steps in a row: abort (outcome "blocked")
-    max_steps: int = 100  # give up after this many steps (outcome "budget")
-    # beyond the paper (EE kinds with a lift axis, either mode): after each full recovery the next
-    # local_retries ones are local re-grasps -- open, lift local_lift_height over the failed attempt, retry
-    # from there (0, the paper's: every recovery goes home; docs/decisions.md, "A recovery that fits the failure")
-    local_retries: int = 0
-    local_lift_height: float = 0.05
-    # open loop
-    lift_steps: int = 15
-    home_steps: int = 20
-
-    def validate(self) -> None:
-        if self.mode not in RECOVERY_MODES:
-            raise ValueError(f"--policy.recovery.mode must be one of {RECOVERY_MODES}, got {self.mode!r}")
-        for name in ("lift_height", "open_steps", "settle_steps"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"--policy.recovery.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("max_step", "tolerance", "max_tracking_error"):
-            v = getattr(self, name)
-            if v is not None and not v > 0:
-                raise ValueError(f"--policy.recovery.{name} must be > 0, got {v}")
-        if self.local_retries < 0:
-            raise ValueError(f"--policy.recovery.local_retries must be >= 0, got {self.local_retries}")
-        if self.local_retries and not self.local_lift_height > 0:
-            raise ValueError(f"--policy.recovery.local_lift_height must be > 0, got {self.local_lift_height}")
-        for name in ("tracking_patience", "max_steps", "lift_steps", "home_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--policy.recovery.{name} must be >= 1, got {getattr(self, name)}")
-        if self.home_rotation is not None and len(self.home_rotation) != 3:
-            raise ValueError(f"--policy.recovery.home_rotation must have 3 values, got {list(self.home_rotation)}")
-
-    def closed_loop_bounds(self, space: ActionSpace) -> dict[str, float]:
-        unit = _CLOSED_LOOP_DEFAULTS["joint" if space.kind == "joint_position" else "ee"]
-        return {k: unit[k] if getattr(self, k) is None else float(getattr(self, k)) for k in unit}
-
-
-@dataclass
-class SkewConfig:
-    """How Eq. (skew) measures distance between a candidate's points and remembered failure states."""
-
-    # per position dim, distances are divided by this; None: 1 for end-effector kinds, and for joints the
-    # range (max - min) of each joint over the base policy's training data (joints differ in reach)
-    scale: tuple[float, ...] | None = None
-    # which points of a candidate are compared with the failure points: "chunk" = all the executed points (the
-    # paper's Eq. skew); beyond the paper, "end" = its last point only, "heading" = that point moved on along
-    # the chunk's displacement by heading_gain times its length (where the candidate is going; docs/decisions.md)
-    points: str = "chunk"
-    # "heading" only: how far past the chunk's end, in chunk lengths (0 is "end")
-    heading_gain: float = 1.0
-    # beyond the paper: None = Eq. (skew), the candidate farthest from the failures; a distance (in the scaled
-    # units above, metres for end-effector kinds) = the first of the N i.i.d. candidates whose judged points all
-    # stay that far from every failure point (a typical draw that avoids them), the farthest only if none does
-    min_distance: float | None = None
-    # beyond the paper: None = every chunk after a failure is skewed (Algorithm 1); k = only the first k chunks of
-    # each attempt (after each recovery) draw N candidates, the rest of the attempt one, as the base would: the
-    # strategy is picked where the attempt sets out, its execution left to the base (docs/decisions.md)
-    first_chunks: int | None = None
-    # which detected failures are remembered and avoided: "all" (the paper); beyond it, only those that look
-    # like a failed strategy (docs/decisions.md), the rest retried freely as failed executions: "before_grasp" =
-    # attempts cut before they commanded a grasp (needs a gripper dim); "obstructed" = attempts in which the
-    # robot lagged its commanded position by more than action_space.obstruction_lag (held back, e.g. at a
-    # blocked handle)
-    avoid: str = "all"
-
-    def validate(self) -> None:
-        if self.scale is not None and not all(s > 0 for s in self.scale):
-            raise ValueError(f"--policy.skew.scale must hold numbers > 0, got {list(self.scale)}")
-        if self.points not in SKEW_POINTS:
-            raise ValueError(f"--policy.skew.points must be one of {', '.join(SKEW_POINTS)}, got {self.points!r}")
-        if not self.heading_gain >= 0:
-            raise ValueError(f"--policy.skew.heading_gain must be >= 0, got {self.heading_gain}")
-        if self.min_distance is not None and not self.min_distance > 0:
-            raise ValueError(f"--policy.skew.min_distance must be > 0, got {self.min_distance}")
-        if self.first_chunks is not None and not self.first_chunks >= 1:
-            raise ValueError(f"--policy.skew.first_chunks must be >= 1, got {self.first_chunks}")
-        if self.avoid not in AVOID_RULES:
-            raise ValueError(f"--policy.skew.avoid must be one of {', '.join(AVOID_RULES)}, got {self.avoid!r}")

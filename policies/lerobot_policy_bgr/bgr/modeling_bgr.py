@@ -1,56 +1,25 @@
 """The ``bgr`` policy: Algorithm 1 around any LeRobot diffusion policy, per env of a vectorised rollout."""
 
 import dataclasses
-import json
 import logging
 from pathlib import Path
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_PREFIX
+from lerobot.utils.constants import ACTION, OBS_PREFIX
 from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController
-from lerobot_bgr.closed_loop import ClosedLoopRecovery
-from lerobot_bgr.recovery import ActionLayout, RetractRecovery
-from lerobot_bgr.step_loop import BGRStepLoop, judge_mask
+from lerobot_bgr.monitor import ProgressMonitor, judge_mask
+from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
+from lerobot_policy_bgr.bgr.rollout_state import RolloutState, TelemetryFile, check_inputs
 from lerobot_policy_bgr.bgr.sampling import NoiseStreams, generate_candidates
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
 from lerobot_policy_bgr.checkpoint_safety import check_bgr_checkpoint, local_checkpoint
-
-
-class _RolloutState:
-    """Everything per batch row of a rollout: the step loop, the base's observation history, telemetry."""
-
-    def __init__(self, policy: "BGRPolicy", num_envs: int) -> None:
-        self.num_envs = num_envs
-        self.loop = policy.make_step_loop(num_envs)
-        self.n_obs = policy.base.config.n_obs_steps
-        self.history: dict[str, Tensor] = {}
-        self.records: list[StepRecord] = []
-        self.records_dropped = 0  # the oldest records dropped past telemetry_max_records
-        self.value_probs: list[Tensor] = []  # [num_envs, B] per step, with ``record_values``
-
-    @property
-    def controller(self) -> BGRController:
-        return self.loop.controller
-
-    def push_history(self, obs: dict[str, Tensor]) -> None:
-        """Append this step's (normalised) base inputs; envs the loop flags fresh get the obs copied n_obs times."""
-        fresh = self.loop.fresh.to(next(iter(obs.values())).device) if obs else None
-        for key, x in obs.items():
-            if key not in self.history:
-                self.history[key] = x.unsqueeze(1).repeat(1, self.n_obs, *([1] * (x.ndim - 1)))
-                continue
-            h = torch.cat([self.history[key][:, 1:], x.unsqueeze(1)], dim=1)
-            if fresh.any():
-                h[fresh] = x[fresh].unsqueeze(1).expand_as(h[fresh])
-            self.history[key] = h
-        self.loop.fresh[:] = False
 
 
 class BGRPolicy(PreTrainedPolicy):
@@ -89,12 +58,12 @@ class BGRPolicy(PreTrainedPolicy):
         if self.ready:
             self.action_space = self.build_action_space()
             self.make_step_loop(1)  # home, skew scale, recovery, monitor: refused now rather than at step 1
-        self._state: _RolloutState | None = None
+        self._state: RolloutState | None = None
         self._noise: NoiseStreams | None = None  # per-env noise streams of this rollout (seed_noise)
         self._rerun = None
         self._last_records: list[StepRecord] = []
         self._episode = 0  # rollouts since construction (telemetry_path's episode index)
-        self._telemetry_file = None
+        self._telemetry = TelemetryFile(config.telemetry_path) if config.telemetry_path else None
         self._last_value_probs: list[Tensor] = []
 
     # ------------------------------------------------------------------------------------ construction
@@ -126,15 +95,8 @@ class BGRPolicy(PreTrainedPolicy):
     def monitor_kwargs(self) -> dict:
         """The ProgressMonitor's settings as this policy runs it (rate: the config's, else the value head's)."""
         cfg = self.config
-        return {
-            "expected_progress_per_step": cfg.expected_progress_per_step
-            or self.value.config.expected_progress_per_step,
-            "k": cfg.k,
-            "n_std": cfg.n_std,
-            "progress_ratio": cfg.progress_ratio,
-            "num_bins": cfg.num_bins,
-            "stride": cfg.value_stride,
-        }
+        rate = cfg.expected_progress_per_step or self.value.config.expected_progress_per_step
+        return ProgressMonitor.options_kwargs(cfg.monitor_options(), rate, cfg.num_bins)
 
     def judged_steps(self, grasped: Tensor, lag: Tensor) -> Tensor | None:
         """Where this policy's monitor may trigger (``--policy.judge``), from an attempt's grasp and lag signals
@@ -174,51 +136,8 @@ class BGRPolicy(PreTrainedPolicy):
         return rng.clamp_min(1e-3)
 
     def make_recovery(self, num_envs: int, space: ActionSpace):
-        rc = self.config.recovery
-        home = self.home_position(space)
-        if rc.local_retries and space.lift_axis is None:
-            raise ValueError(
-                f"--policy.recovery.local_retries={rc.local_retries} lifts along the action space's lift axis, and "
-                f"these {space.kind} actions have none (set --policy.action_space.lift_axis, or local_retries=0)"
-            )
-        if rc.mode == "open_loop":
-            layout = ActionLayout(
-                action_dim=space.action_dim,
-                position=(min(space.position), max(space.position) + 1),
-                rotation=space.rotation,
-                gripper=space.gripper,
-                gripper_open=space.gripper_open,
-                lift_axis=space.lift_axis,
-            )
-            if list(space.position) != list(range(layout.position[0], layout.position[1])):
-                raise ValueError(f"open-loop recovery needs contiguous position dims, got {space.position}")
-            return RetractRecovery(
-                num_envs,
-                layout,
-                lift_height=rc.lift_height if space.lift_axis is not None else 0.0,
-                home_position=home,
-                home_rotation=rc.home_rotation,
-                open_steps=rc.open_steps if space.gripper is not None else 0,
-                lift_steps=rc.lift_steps,
-                home_steps=rc.home_steps,
-                settle_steps=rc.settle_steps,
-                local_retries=rc.local_retries,
-                local_lift_height=rc.local_lift_height,
-            )
-        return ClosedLoopRecovery(
-            num_envs,
-            space,
-            home_position=home,
-            local_retries=rc.local_retries,
-            local_lift_height=rc.local_lift_height,
-            home_rotation=rc.home_rotation,
-            lift_height=rc.lift_height if space.lift_axis is not None else 0.0,
-            open_steps=rc.open_steps if space.gripper is not None else 0,
-            settle_steps=rc.settle_steps,
-            tracking_patience=rc.tracking_patience,
-            max_steps=rc.max_steps,
-            **rc.closed_loop_bounds(space),
-        )
+        """The recovery ``--policy.recovery.*`` describes, homed at :meth:`home_position`."""
+        return self.config.recovery.build(num_envs, space, self.home_position(space))
 
     def make_controller(self, num_envs: int) -> BGRController:
         cfg, vcfg = self.config, self.value.config
@@ -239,10 +158,10 @@ class BGRPolicy(PreTrainedPolicy):
             num_envs,
             avoid_dim=space.position_dim,
             recovery=self.make_recovery(num_envs, space),
-            monitor_kwargs=monitor,
+            monitor=cfg.monitor_options(),
+            expected_progress_per_step=monitor["expected_progress_per_step"],
+            num_bins=cfg.num_bins,
             interval_steps=interval,
-            max_recoveries=cfg.max_recoveries,
-            stride_phase=cfg.value_stride_phase,
         )
 
     def make_step_loop(self, num_envs: int) -> BGRStepLoop:
@@ -252,12 +171,8 @@ class BGRPolicy(PreTrainedPolicy):
             space,
             chunk_size=self.base.config.n_action_steps,
             num_samples=self.config.num_samples,
+            skew=self.config.skew,
             skew_scale=self.skew_scale(space),
-            skew_points=self.config.skew.points,
-            heading_gain=self.config.skew.heading_gain,
-            min_distance=self.config.skew.min_distance,
-            first_chunks=self.config.skew.first_chunks,
-            avoid=self.config.skew.avoid,
             judge=self.config.judge,
             obstruction_lag=self.config.action_space.obstruction_lag,
         )
@@ -379,60 +294,22 @@ class BGRPolicy(PreTrainedPolicy):
         batch = {k: v for k, v in batch.items() if k != ACTION}
         num_envs = next(v for k, v in batch.items() if k.startswith(OBS_PREFIX)).shape[0]
         if self._state is None or self._state.num_envs != num_envs:
-            self._check_inputs(batch)  # before the first step of a rollout: what the robot or env gives
-            self._state = _RolloutState(self, num_envs)
+            check_inputs(self.config, self.base.config, self.value.config, batch)  # what the robot or env gives
+            self._state = RolloutState(self.make_step_loop(num_envs), self.base.config.n_obs_steps)
         st, cfg = self._state, self.config
         self._check_finite(batch)
         st.push_history(self._base_inputs(batch))
-        probs = self._values_due(batch, st.controller.values_due)
+        state = batch[cfg.action_space.state_key].cpu().float()
+        out = st.loop.step(state, lambda due: self._values_due(batch, due), self.sample_chunks)
+        probs = st.loop.last_value_probs
         if cfg.record_values:
             st.value_probs.append(probs)
-        state = batch[cfg.action_space.state_key].cpu().float()
-        out = st.loop.step(state, probs, self.sample_chunks)
-        st.records.extend(out.records)
-        if (extra := len(st.records) - cfg.telemetry_max_records) > 0:
-            if not st.records_dropped:
-                logging.getLogger(__name__).warning(
-                    "bgr: more than %d step records in this rollout; dropping the oldest from policy.telemetry "
-                    "(--policy.telemetry_path keeps them all)", cfg.telemetry_max_records
-                )
-            del st.records[:extra]
-            st.records_dropped += extra
+        st.keep(out.records, cfg.telemetry_max_records)
         if cfg.telemetry_path:
-            self._write_telemetry(out.records)
+            self._telemetry.write(out.records, self._episode)
         if self._rerun is not None or cfg.rerun:
             self._log_rerun(batch, probs, out)
         return out.actions.to(batch[cfg.action_space.state_key].device)
-
-    def _check_inputs(self, batch: dict[str, Tensor]) -> None:
-        """The observation keys the base, the value head and the action space read are all in ``batch``, else a
-        message naming the missing ones (a bare KeyError at the first step otherwise)."""
-        value_cfg = self.value.config
-        needed = {*self.base.config.input_features, *value_cfg.value_state_keys, *value_cfg.value_image_keys,
-                  self.config.action_space.state_key}  # fmt: skip
-        missing = sorted(needed - set(batch))
-        if not missing:
-            return
-        why = ""
-        if OBS_ENV_STATE in missing:
-            why = (
-                f" ({OBS_ENV_STATE} is a simulator's privileged object state: a policy that reads it runs in "
-                "simulation only; for a robot, train the base and the value head on cameras and proprio, e.g. "
-                "demos collected with --obs-type pixels_state)"
-            )
-        raise ValueError(
-            f"bgr's sub-policies read {missing}, which the robot or env does not give{why}; it gives "
-            f"{sorted(k for k in batch if k.startswith(OBS_PREFIX))}"
-        )
-
-    def _write_telemetry(self, records: list[StepRecord]) -> None:
-        if self._telemetry_file is None:
-            path = Path(self.config.telemetry_path)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._telemetry_file = open(path, "a")
-        for rec in records:
-            self._telemetry_file.write(json.dumps({"episode": self._episode, **rec.to_dict()}) + "\n")
-        self._telemetry_file.flush()
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The base policy's next chunk (raw actions), unskewed: BGR acts step by step via select_action."""
