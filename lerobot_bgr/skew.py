@@ -80,7 +80,7 @@ class SkewOptions:
     # each attempt (after each recovery) draw N candidates, the rest of the attempt one, as the base would: the
     # strategy is picked where the attempt sets out, its execution left to the base (docs/decisions.md)
     first_chunks: int | None = None
-    # which detected failures are remembered and avoided (AVOID_RULES): "all" (the paper); beyond it, only those
+    # which detected failures are remembered and avoided (lerobot_bgr.rules.AVOID_RULES): "all" (the paper); beyond it, only those
     # that look like a failed strategy, the rest retried freely as failed executions ("before_grasp" needs a
     # gripper dim, "obstructed" action_space.obstruction_lag)
     avoid: str = "all"

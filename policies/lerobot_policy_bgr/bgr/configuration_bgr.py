@@ -94,10 +94,9 @@ class BGRConfig(PreTrainedConfig):
     # num_envs / s per step, the lowest per-step peak) or "aligned" (all envs every s-th step: one batched pass,
     # the lowest mean where batching pays, e.g. a camera value head over many envs or on a GPU)
     value_stride_phase: str = "staggered"
-    # which steps of an attempt the progress test may trigger at: "always" (the paper); beyond it, "before_grasp"
-    # = only until the attempt commands a grasp (action_space.grasp_threshold), leaving a failed grasp to the
-    # base's own re-grasp and recovering only approaches that stall; "before_grasp_or_obstructed" = also after
-    # it once the robot lags its commands by action_space.obstruction_lag (docs/decisions.md). Need a gripper dim
+    # which steps of an attempt the progress test may trigger at: "always" (the paper) or another rule of the
+    # table lerobot_bgr.rules.JUDGE_RULES, e.g. "before_grasp" = only until the attempt commands a grasp
+    # (action_space.grasp_threshold), leaving a failed grasp to the base's own re-grasp (docs/decisions.md)
     judge: str = "always"
     expected_progress_per_step: float | None = None  # None: 1 / mean demo length, recorded by the value head
     num_bins: int = DEFAULT_NUM_BINS
