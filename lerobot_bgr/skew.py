@@ -80,9 +80,9 @@ class SkewOptions:
     # each attempt (after each recovery) draw N candidates, the rest of the attempt one, as the base would: the
     # strategy is picked where the attempt sets out, its execution left to the base (docs/decisions.md)
     first_chunks: int | None = None
-    # which detected failures are remembered and avoided (lerobot_bgr.rules.AVOID_RULES): "all" (the paper); beyond it, only those
-    # that look like a failed strategy, the rest retried freely as failed executions ("before_grasp" needs a
-    # gripper dim, "obstructed" action_space.obstruction_lag)
+    # which detected failures are remembered and avoided: "all" (the paper) or another rule of the table
+    # lerobot_bgr.rules.AVOID_RULES, e.g. "before_grasp" (needs a gripper dim) or "obstructed" (needs
+    # action_space.obstruction_lag): only failures that look like a failed strategy, the rest retried freely
     avoid: str = "all"
 
     def validate(self, *, has_gripper: bool | None = None, obstruction_lag=...) -> None:
