@@ -121,6 +121,13 @@ def test_no_module_imports_from_a_layer_above_its_own():
     assert seen == set(range(len(LAYERS)))  # it saw every layer
 
 
+def test_no_source_module_is_over_420_lines():
+    """Files hold one idea: a source module past 420 lines is split (tests are not counted)."""
+    long = {str(p.relative_to(REPO)): n for p in SOURCES if "tests" not in p.parts
+            and (n := len(p.read_text().splitlines())) > 420}  # fmt: skip
+    assert not long, long
+
+
 def test_nothing_imports_from_tests_or_edits_sys_path():
     offenders = [str(p.relative_to(REPO)) for p in SOURCES if p.parts[len(REPO.parts)] != "tests"
                  and ("sys.path" in p.read_text() or "from tests" in p.read_text())]  # fmt: skip
