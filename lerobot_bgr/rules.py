@@ -64,6 +64,12 @@ JUDGE_RULES: dict[str, Rule] = {
         needs_gripper=True,
         needs_obstruction_lag=True,
     ),
+    "never": Rule(
+        lambda grasped, lag, olag: grasped & ~grasped,
+        "nowhere: the monitor scores every step and its telemetry shows where it would have triggered (upper bound "
+        "below threshold), but it never cuts an attempt, so the base acts unchanged: a shadow run, e.g. to measure "
+        "the false-trigger rate on your own robot before deploying (beyond the paper)",
+    ),
 }
 
 # Which detected failures enter the avoidance set (name -> rule, see :mod:`lerobot_bgr.rules`): "all" (the

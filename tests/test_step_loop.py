@@ -335,3 +335,24 @@ def test_the_open_loop_retract_starts_from_the_observed_state_like_the_closed_lo
     torch.testing.assert_close(out.actions[0, :3], torch.tensor([0.1, 0.2, 0.35]))  # half of the 0.1 m lift
     with pytest.raises(ValueError, match="closed-loop recovery"):
         RetractRecovery.for_space(1, ee("delta_ee"))
+
+
+def test_judge_never_scores_every_step_and_acts_as_the_base():
+    """``--policy.judge=never`` (a shadow run): under a value collapse the paper's rule triggers and recovers; this
+    one never does, so its actions are the base's step for step, while its records show the bound falling below
+    the threshold where the paper's rule fired."""
+    cands = torch.tensor([[[0.1, 0.0, 0.0, -1.0]] * 3])
+    calm, drop = torch.zeros(1, 50), torch.zeros(1, 50)
+    calm[0, 25], drop[0, 0] = 1.0, 1.0
+    values = [calm] * 4 + [drop] * 30
+    runs = {}
+    for mode, judge in (("base", "always"), ("bgr", "always"), ("bgr", "never")):
+        loop = _loop(ee(), num_samples=1, mode=mode, judge=judge)
+        outs = [loop.step(torch.zeros(1, 5), v, lambda i, c: cands) for v in values]
+        runs[mode, judge] = outs
+    paper, shadow, base = runs["bgr", "always"], runs["bgr", "never"], runs["base", "always"]
+    fired = [t for t, o in enumerate(paper) if o.triggered[0]]
+    assert fired and not any(o.triggered[0] or o.recovering[0] for o in shadow)
+    torch.testing.assert_close(torch.stack([o.actions for o in shadow]), torch.stack([o.actions for o in base]))
+    would = [t for t, o in enumerate(shadow) if o.records[0].delta_upper_bound < o.records[0].threshold]
+    assert would[0] == fired[0]
