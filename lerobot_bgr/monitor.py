@@ -41,6 +41,9 @@ class MonitorOptions:
     stride_phase: str = "staggered"  # which envs a stride > 1 scores at a step (STRIDE_PHASES)
     judge: str = "always"  # where an attempt may trigger (JUDGE_RULES)
     max_recoveries: int | None = 20  # past this many recoveries in an episode the test is off (the paper: 20)
+    # beyond the paper: no trigger where the value k steps ago left less headroom below the top bin than the
+    # progress expected over k steps (a head at its top cannot rise by it: the end of a good attempt is no shortfall)
+    skip_near_done: bool = False
 
     # BGRConfig's flag of each field where it is not --policy.<field>
     FLAGS = {"stride": "value_stride", "stride_phase": "value_stride_phase"}
@@ -125,6 +128,7 @@ class ProgressMonitor:
         progress_ratio: float = 1.0,
         num_bins: int | None = None,
         stride: int = 1,
+        skip_near_done: bool = False,
     ) -> None:
         if expected_progress_per_step is None:
             raise ValueError(
@@ -149,6 +153,7 @@ class ProgressMonitor:
         self.progress_ratio = float(progress_ratio)
         self.expected_progress_per_step = rate.expand(num_envs).clone()
         self.num_bins = num_bins
+        self.skip_near_done = bool(skip_near_done)
         self._history: Tensor | None = None  # [num_envs, span + 1, B], allocated on first update
         self._count = torch.zeros(num_envs, dtype=torch.long)
         self.last_upper_bound = torch.full((num_envs,), float("nan"))
@@ -165,6 +170,7 @@ class ProgressMonitor:
             "progress_ratio": options.progress_ratio,
             "num_bins": num_bins,
             "stride": options.stride,
+            "skip_near_done": options.skip_near_done,
         }
 
     @classmethod
@@ -237,7 +243,11 @@ class ProgressMonitor:
             past = self._history[r, self._count[r] % (self.span + 1)]
             ub = upper_bound_unchecked(p[r], past, self.n_std)  # p was validated above; history holds validated rows
             self.last_upper_bound[r] = ub.to(self.last_upper_bound.dtype)
-            triggered[r] = ub < self.threshold.to(p.device)[r].to(ub.dtype)
+            threshold = self.threshold.to(p.device)[r].to(ub.dtype)
+            fires = ub < threshold
+            if self.skip_near_done:  # headroom below the top bin centre, as the value read k steps ago
+                fires &= centers[-1] - past @ centers >= threshold
+            triggered[r] = fires
             if judge is not None:
                 triggered &= torch.as_tensor(judge, dtype=torch.bool, device=p.device)
         self._count[triggered] = 0

@@ -6,7 +6,7 @@ from conftest import gaussian_bins
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lerobot_bgr import ProgressMonitor, progress_upper_bound
+from lerobot_bgr import MonitorOptions, ProgressMonitor, progress_upper_bound
 
 T = 100  # expert episode length -> expected progress per step 1/T
 
@@ -170,3 +170,16 @@ def test_positional_signature_and_missing_rate():
     torch.testing.assert_close(m.threshold, torch.tensor([0.25, 0.25]))
     with pytest.raises(ValueError, match="expected_progress_per_step is required"):
         ProgressMonitor(k=5)
+
+
+@pytest.mark.parametrize("skip_near_done", [False, True])
+def test_skip_near_done_spares_a_value_at_its_top_bin_and_only_it(skip_near_done):
+    """The paper's test calls a head that reads ~1 over the last frames of a good attempt a shortfall (it cannot
+    rise by the expected 0.2 over k = 10 steps); ``skip_near_done`` spares it, and still cuts a value stuck at 0.3."""
+    m = ProgressMonitor(expected_progress_per_step=0.02, k=10, num_envs=2, skip_near_done=skip_near_done)
+    fired = torch.zeros(2, dtype=torch.bool)
+    for _ in range(15):
+        fired |= m.update(gaussian_bins([0.97, 0.3]))
+    assert fired.tolist() == [not skip_near_done, True]
+    opts = MonitorOptions(k=10, skip_near_done=skip_near_done)
+    assert ProgressMonitor.from_options(opts, 2, 0.02).skip_near_done == skip_near_done  # every replay gets it

@@ -94,6 +94,10 @@ class BGRConfig(PreTrainedConfig):
     # num_envs / s per step, the lowest per-step peak) or "aligned" (all envs every s-th step: one batched pass,
     # the lowest mean where batching pays, e.g. a camera value head over many envs or on a GPU)
     value_stride_phase: str = "staggered"
+    # beyond the paper (false: the paper's test everywhere): no trigger where the value k steps ago is within the
+    # expected k-step progress of the value head's top bin; demos end at success, so a head reads ~1 over the last
+    # frames of a good attempt and cannot rise further, which the paper's test calls a shortfall
+    skip_near_done: bool = False
     # which steps of an attempt the progress test may trigger at: "always" (the paper) or another rule of the
     # table lerobot_bgr.rules.JUDGE_RULES, e.g. "before_grasp" = only until the attempt commands a grasp
     # (action_space.grasp_threshold), leaving a failed grasp to the base's own re-grasp (docs/decisions.md)
@@ -210,6 +214,7 @@ class BGRConfig(PreTrainedConfig):
             expected_progress_per_step=self.expected_progress_per_step,
             stride=self.value_stride,
             stride_phase=self.value_stride_phase,
+            skip_near_done=self.skip_near_done,
             judge=self.judge,
             max_recoveries=self.max_recoveries,
         )
