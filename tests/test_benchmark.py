@@ -42,11 +42,17 @@ def test_every_preset_names_variants_its_envs_accept():
                 assert env_config(env_type, variant).task == variant
     with pytest.raises(ValueError):
         env_config("bgr_caddy", "adversarial")
-    for name in ("quick", "full", "paper", "strong", "strong_paper_chunks"):
-        assert PRESETS[name].tasks == {
-            "bgr_caddy": ("train", "test"),
-            "bgr_objectlift": ("train", "test", "adversarial"),
-        }, name
+    # every preset past the smoke-sized ones evaluates each of its tasks on every variant the env itself defines
+    import importlib
+
+    from lerobot_bgr_envs.tasks import TASKS as REGISTRY
+
+    for name, preset in PRESETS.items():
+        if name.startswith("smoke"):
+            continue
+        for env_type, variants in preset.tasks.items():
+            env_module = importlib.import_module(REGISTRY[env_type].env_class.split(":")[0])
+            assert set(variants) == set(env_module.TASKS), (name, env_type)
 
 
 def test_tasks_flag_runs_part_of_a_preset_and_names_a_task_it_lacks():
