@@ -28,9 +28,16 @@ def caddy_test():
     env.close()
 
 
-@pytest.mark.parametrize("cls", [CaddyGraspEnv, SimObjectLiftEnv])
-def test_gymnasium_env_checker(cls):
-    env = cls("train")
+# every gymnasium warning fails the checker test but two pieces of advice that do not fit a robot: normalised Box
+# actions (ours are absolute end-effector targets in metres and the gripper command, rescaled by the base's
+# normaliser) and finite observation bounds (positions and velocities are unbounded, as in gymnasium's own MuJoCo
+# envs, which draw the same warning)
+@pytest.mark.filterwarnings("ignore:.*we recommend using a symmetric and normalized space:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is (-)?infinity:UserWarning")
+@pytest.mark.filterwarnings("error::UserWarning")
+@pytest.mark.parametrize("gym_id", [CADDY_ID, OBJECTLIFT_ID])
+def test_gymnasium_env_checker(gym_id):
+    env = gym.make(gym_id, task="train").unwrapped  # made through the registry: a spec, so render modes are checked
     check_env(env, skip_render_check=False)
     env.close()
 

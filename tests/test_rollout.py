@@ -32,17 +32,6 @@ def pixel_diffusion_config() -> DiffusionConfig:
     )
 
 
-def test_rtc_inference_is_refused_for_bgr():
-    """``--inference.type=rtc`` drives ``predict_action_chunk`` in a background thread, which would bypass the
-    monitor: LeRobot's own check refuses it for bgr (supports_rtc is False), pointing to ``sync``."""
-    from lerobot.rollout.inference.rtc import supports_rtc_inference
-
-    from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
-
-    assert not BGRPolicy.supports_rtc(object.__new__(BGRPolicy))
-    assert not supports_rtc_inference(object.__new__(BGRPolicy))
-
-
 @pytest.mark.slow
 def test_bgr_through_lerobot_rollout_on_the_sim_franka(tmp_path):
     from lerobot.datasets import LeRobotDataset
@@ -76,6 +65,13 @@ def test_bgr_through_lerobot_rollout_on_the_sim_franka(tmp_path):
            f"--dataset.root={root}", "--dataset.num_episodes=2", "--dataset.episode_time_s=8",
            "--dataset.reset_time_s=0.5", "--dataset.single_task=lift the object", "--dataset.push_to_hub=false",
            "--fps=20", "--play_sounds=false", "--display_data=false"]  # fmt: skip
+    # --inference.type=rtc would drive predict_action_chunk from a background thread, past the monitor: refused
+    # when the policy loads, before the robot is touched, pointing to sync
+    rtc = subprocess.run([*cmd, "--inference.type=rtc"], capture_output=True, text=True, timeout=900, env=CLI_ENV)
+    refused = "RTC inference is not supported by policy type 'bgr'"
+    assert rtc.returncode != 0 and refused in rtc.stderr, rtc.stderr[-3000:]
+    assert "--inference.type=sync" in rtc.stderr and not events.exists() and not root.exists()
+
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-4000:]
 

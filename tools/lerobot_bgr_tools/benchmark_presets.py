@@ -214,6 +214,10 @@ PRESETS = {
     # seeds (2, not 3), the episodes (64 held-out start states per method, not 100), resumable training, the
     # value head's steps (scaled to 500 demos) and the calibration rollouts (64, not 32)
     "strong": _STRONG,
+    # the strong base trained on to 40k steps (the gate's fallback when 20k misses it): run with the same
+    # --output as `strong`, it resumes the 20k base (LeRobot's --resume; its cosine schedule restarts at the
+    # 40k-step curve's midpoint) and reuses the demos and the value head
+    "strong_40k": replace(_STRONG, base_steps=40000),
     # the same with the paper's chunking (predict 24 actions, execute 16), for the chunking comparison on the same
     # demos (the gate numbers of both are in benchmarks/results/strong/)
     "strong_paper_chunks": replace(
