@@ -366,3 +366,19 @@ def test_gate_only_stops_after_the_gate_with_no_bgr_number(tmp_path):
     assert gate["variants"]["test"]["train_episodes"] == 2 and "passed" in gate
     assert "calibration" in results and not results["success"] and not results["episodes"]
     assert "bgr_point: base-quality gate" in (tmp_path / "results.md").read_text()
+
+
+def test_the_report_pairs_methods_pooled_and_per_model_seed_with_the_sign_test():
+    """The pre-registered analysis (benchmarks/results/strong/plan.md): discordant pairs by (model seed, start
+    state), the exact sign test on the pooled pairs, each seed's own counts, and Wilson intervals pooled."""
+    from lerobot_bgr_tools.benchmark_report import paired_cell, pooled_success
+
+    def eps(wins):
+        return [{"seed": s, "success": w} for s, w in enumerate(wins)]
+
+    per = {"bgr": [eps([1, 1, 1, 0]), eps([1, 1, 0, 0])], "base": [eps([0, 0, 1, 0]), eps([0, 1, 0, 1])]}
+    assert pooled_success(per["bgr"]) == (5, 8)
+    cell = paired_cell(per, "bgr", "base")
+    # seed 0: bgr alone solved 2, base alone 0; seed 1: 1 / 1 -> pooled 3 / 1, p = 2 * (1 + 4) / 16
+    assert cell == f"`bgr` vs `base` 3 / 1 (p = {sign_test(3, 1):.3g}) [model 0: 2 / 0; model 1: 1 / 1]"
+    assert sign_test(3, 1) == pytest.approx(0.625)

@@ -21,9 +21,30 @@ from lerobot_bgr_tools.attempts import (  # noqa: E402
     mean_attempt_gap,
 )
 from lerobot_bgr_tools.benchmark_presets import METHODS  # noqa: E402
-from lerobot_bgr_tools.benchmark_stats import matched_pairs  # noqa: E402
+from lerobot_bgr_tools.benchmark_stats import matched_pairs, wilson  # noqa: E402
 
 COLORS = {"base": "gray", "interval": "tab:orange", "bgr_no_skew": "tab:cyan", "bgr": "tab:blue"}
+
+
+def pooled_success(episodes: list[list[dict]]) -> tuple[int, int]:
+    """(successes, episodes) of a method over all its model seeds."""
+    flat = [e for eps in episodes for e in eps]
+    return sum(bool(e["success"]) for e in flat), len(flat)
+
+
+def paired_cell(per_method: dict, a: str, b: str) -> str:
+    """``a`` against ``b`` on matched (model seed, start state) pairs: discordant counts and sign-test p, pooled and
+    per model seed (the pre-registered analysis, benchmarks/results/strong/plan.md)."""
+    pr = matched_pairs(per_method[a], per_method[b])
+    cell = f"`{a}` vs `{b}` {len(pr['only_a'])} / {len(pr['only_b'])} (p = {pr['sign_test_p']:.3g})"
+    if len(per_method[a]) > 1:
+        per_seed = [matched_pairs([ea], [eb]) for ea, eb in zip(per_method[a], per_method[b], strict=True)]
+        cell += (
+            " ["
+            + "; ".join(f"model {i}: {len(q['only_a'])} / {len(q['only_b'])}" for i, q in enumerate(per_seed))
+            + "]"
+        )
+    return cell
 
 
 def _n_used(cal: dict) -> int:
@@ -58,15 +79,16 @@ def markdown_table(results: dict) -> str:
         "failure (an upper bound on false triggers: the policy can also stall in ways the env does not flag)."
     )
     for key, per_method in results.get("episodes", {}).items():
+        lines += ["", f"{key}, success with its 95 % Wilson interval, all model seeds pooled: " + ", ".join(
+            f"`{m}` {k}/{n} [{lo:.2f}, {hi:.2f}]" for m in METHODS if per_method.get(m)
+            for k, n in [pooled_success(per_method[m])] for lo, hi in [wilson(k, n)])]  # fmt: skip
         if "base" in per_method:
-            cells = []
-            for m in METHODS[1:]:
-                if m in per_method:
-                    pr = matched_pairs(per_method[m], per_method["base"])
-                    cells.append(f"`{m}` {len(pr['only_a'])} / {len(pr['only_b'])}")
+            cells = [paired_cell(per_method, m, "base") for m in METHODS[1:] if m in per_method]
             lines.append("")
-            lines.append(f"{key}, matched start states against `base` (solved only by the method / only by base): "
-                         + ", ".join(cells))  # fmt: skip
+            lines.append(f"{key}, matched start states against `base` (solved only by the method / only by base, "
+                         "exact two-sided sign test; per model seed where there are several): " + ", ".join(cells))  # fmt: skip
+        if "bgr" in per_method and "bgr_no_skew" in per_method:
+            lines += ["", f"{key}, skew: {paired_cell(per_method, 'bgr', 'bgr_no_skew')}"]
         cells = []
         for m in METHODS:
             if per_method.get(m):
