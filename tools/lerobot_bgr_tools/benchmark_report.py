@@ -86,7 +86,8 @@ def markdown_table(results: dict) -> str:
             cells = [paired_cell(per_method, m, "base") for m in METHODS[1:] if m in per_method]
             lines.append("")
             lines.append(f"{key}, matched start states against `base` (solved only by the method / only by base, "
-                         "exact two-sided sign test; per model seed where there are several): " + ", ".join(cells))  # fmt: skip
+                         "exact two-sided sign test; per model seed where there are several): "
+                         + ", ".join(cells))  # fmt: skip
         if "bgr" in per_method and "bgr_no_skew" in per_method:
             lines += ["", f"{key}, skew: {paired_cell(per_method, 'bgr', 'bgr_no_skew')}"]
         cells = []
