@@ -272,3 +272,28 @@ def test_lerobot_train_on_a_dataset_with_nan_frames_fails_naming_them(dataset_ro
         res.stderr
     ), res.stderr[-3000:]
     assert not (out / "checkpoints").exists()
+
+
+def test_value_report_replays_a_calibration_and_skip_near_done(trained, dataset_root, tmp_path):
+    """``value-report`` replays the monitor as it would be deployed: at a calibration's ratio (a refused one named),
+    and with ``--skip-near-done``, which can only remove false triggers (a trigger needs its shortfall *and* room
+    below the top bin)."""
+    from lerobot_bgr_tools.cli import main
+
+    base = ["value-report", "--value-path", str(trained), "--repo-id", REPO, "--root", str(dataset_root),
+            "--episodes", "0", "1", "2", "3", "4", "5"]  # fmt: skip
+    reports = {}
+    for name, extra in (("paper", []), ("skip", ["--skip-near-done"]), ("ratio", ["--progress-ratio", "0.5"])):
+        assert main([*base, "--out", str(tmp_path / name), *extra]) == 0
+        reports[name] = json.loads((tmp_path / name / "report.json").read_text())
+    assert reports["skip"]["monitor"]["skip_near_done"] and reports["ratio"]["monitor"]["progress_ratio"] == 0.5
+    assert reports["skip"]["false_trigger_rate"] <= reports["paper"]["false_trigger_rate"]
+    assert reports["ratio"]["false_trigger_rate"] <= reports["paper"]["false_trigger_rate"]  # a lower bar
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({"progress_ratio": 0.5, "reason": "conformal refused"}))
+    assert main([*base, "--out", str(tmp_path / "cal"), "--calibration", str(cal)]) == 0
+    replayed = json.loads((tmp_path / "cal" / "report.json").read_text())
+    assert replayed["trigger_steps"] == reports["ratio"]["trigger_steps"]
+    cal.write_text("{}")
+    with pytest.raises(SystemExit, match="no progress_ratio in it"):
+        main([*base, "--out", str(tmp_path / "bad"), "--calibration", str(cal)])

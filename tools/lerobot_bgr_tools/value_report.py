@@ -31,6 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder for report.json and the plot")
     parser.add_argument("--k", type=int, default=20, help="monitor look-back (paper: 20)")
     parser.add_argument("--n-std", type=float, default=2.0, help="monitor upper bound width (paper: 2)")
+    ratio = parser.add_mutually_exclusive_group()
+    ratio.add_argument("--progress-ratio", type=float, default=None,
+                       help="the monitor's --policy.progress_ratio (default 1, the paper's)")  # fmt: skip
+    ratio.add_argument("--calibration", type=Path, default=None,
+                       help="a `lerobot-bgr calibrate` output: replay the monitor at its progress_ratio")  # fmt: skip
+    parser.add_argument("--skip-near-done", action="store_true",
+                        help="replay as --policy.skip_near_done (no trigger near the top bin)")  # fmt: skip
     parser.add_argument("--plot-episodes", type=int, default=4, help="how many episodes to draw")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
@@ -129,12 +136,20 @@ def check_finite_frames(batch: dict) -> None:
             raise ValueError(f"the dataset's {key} is not finite at episode {ep}, frame {frame}: fix or drop it")
 
 
-def replay_monitor(episodes: dict[int, EpisodeValues], rate: float, k: int, n_std: float) -> None:
+def replay_monitor(
+    episodes: dict[int, EpisodeValues],
+    rate: float,
+    k: int,
+    n_std: float,
+    progress_ratio: float = 1.0,
+    skip_near_done: bool = False,
+) -> None:
     """Fills each episode's ``trigger_steps`` by running the deployment monitor over its frames."""
     from lerobot_bgr.monitor import ProgressMonitor
 
     for ev in episodes.values():
-        mon = ProgressMonitor(expected_progress_per_step=rate, k=k, n_std=n_std, num_envs=1)
+        mon = ProgressMonitor(expected_progress_per_step=rate, k=k, n_std=n_std, num_envs=1,
+                              progress_ratio=progress_ratio, skip_near_done=skip_near_done)  # fmt: skip
         ev.trigger_steps = [t for t, p in enumerate(ev.probs) if bool(mon.update(p.unsqueeze(0))[0])]
 
 
@@ -197,8 +212,22 @@ def plot_episodes(episodes: list[EpisodeValues], threshold: float, path: Path) -
     return path
 
 
+def ratio_from_calibration(path: Path) -> float:
+    """The ``progress_ratio`` a ``lerobot-bgr calibrate`` output holds; a refused calibration is named on stdout."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"--calibration {path}: cannot read a calibration from it ({e})") from None
+    if not isinstance(record, dict) or not isinstance(record.get("progress_ratio"), int | float):
+        raise SystemExit(f"--calibration {path}: no progress_ratio in it (is it a `lerobot-bgr calibrate` output?)")
+    if record.get("reason"):
+        print(f"note: the calibration in {path} was refused ({record['reason']}); replaying its ratio anyway")
+    return float(record["progress_ratio"])
+
+
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr`` subcommand: the parsed flags passed to :func:`value_report`."""
+    ratio = ratio_from_calibration(args.calibration) if args.calibration else args.progress_ratio
     return value_report(
         args.value_path,
         args.repo_id,
@@ -207,6 +236,8 @@ def run(args: argparse.Namespace) -> dict:
         root=args.root,
         k=args.k,
         n_std=args.n_std,
+        progress_ratio=1.0 if ratio is None else ratio,
+        skip_near_done=args.skip_near_done,
         plotted=args.plot_episodes,
         batch_size=args.batch_size,
         device=args.device,
@@ -222,12 +253,15 @@ def value_report(
     root: Path | None = None,
     k: int = 20,
     n_std: float = 2.0,
+    progress_ratio: float = 1.0,
+    skip_near_done: bool = False,
     plotted: int = 4,
     batch_size: int = 64,
     device: str = "cpu",
 ) -> dict:
     """A trained ``value_path`` head against true progress on ``episodes`` of a dataset, with the deployment
-    monitor replayed over them (its false triggers); writes ``report.json`` and a plot to ``out``."""
+    monitor replayed over them (its false triggers; at ``progress_ratio``, e.g. a calibration's, and with
+    ``skip_near_done`` as ``--policy.skip_near_done``); writes ``report.json`` and a plot to ``out``."""
     from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
@@ -256,12 +290,15 @@ def value_report(
     rate = policy.config.expected_progress_per_step
     if rate is None:
         raise ValueError(f"{value_path} records no demo length statistics (episode_length_mean); retrain it")
-    replay_monitor(episodes, rate, k, n_std)
+    if not (math.isfinite(progress_ratio) and progress_ratio > 0):
+        raise ValueError(f"--progress-ratio must be a finite number > 0, got {progress_ratio}")
+    replay_monitor(episodes, rate, k, n_std, progress_ratio, skip_near_done)
     report = {
         "value_path": str(value_path),
         "episodes": sorted(episodes),
         **calibration(episodes),
-        "monitor": {"k": k, "n_std": n_std, "expected_progress_per_step": rate},
+        "monitor": {"k": k, "n_std": n_std, "expected_progress_per_step": rate, "progress_ratio": progress_ratio,
+                    "skip_near_done": skip_near_done},  # fmt: skip
         "false_trigger_rate": sum(bool(e.trigger_steps) for e in episodes.values()) / len(episodes),
         "false_triggers_per_episode": sum(len(e.trigger_steps) for e in episodes.values()) / len(episodes),
         "trigger_steps": {str(e): ev.trigger_steps for e, ev in sorted(episodes.items())},
@@ -269,11 +306,12 @@ def value_report(
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2))
     shown = [episodes[e] for e in sorted(episodes)[: max(1, plotted)]]
-    plot = plot_episodes(shown, k * rate, out / "value_report.png")
+    plot = plot_episodes(shown, progress_ratio * k * rate, out / "value_report.png")
     print(f"value head {value_path} on {len(episodes)} episode(s) of {repo_id}:")
     for key in ("mae_progress", "nll_true_bin", "rank_correlation", "mean_std_bins"):
         print(f"  {key:>22}: {report[key]:.4f}")
-    print(f"  {'false_trigger_rate':>22}: {report['false_trigger_rate']:.3f} (k={k}, n_std={n_std})")
+    print(f"  {'false_trigger_rate':>22}: {report['false_trigger_rate']:.3f} (k={k}, n_std={n_std}, "
+          f"progress_ratio={progress_ratio:g}{', skip_near_done' if skip_near_done else ''})")  # fmt: skip
     print(f"wrote {out / 'report.json'} and {plot}")
     if math.isnan(report["rank_correlation"]):
         print("  (rank correlation is undefined for constant predictions)")
