@@ -438,7 +438,7 @@ def _eval(args, out):
     ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=CLI_ENV)
     assert res.returncode == 0, res.stderr[-4000:]
-    assert "built from scratch" not in res.stdout + res.stderr  # the sub-policies are trained ones
+    assert "from scratch" not in res.stdout + res.stderr  # the sub-policies are trained ones (both LeRobot lines)
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
     return info

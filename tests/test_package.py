@@ -223,16 +223,27 @@ def test_the_plugins_start_up_hook_filters_one_line_for_bgr_with_paths_and_names
 
     from lerobot_policy_bgr.startup import ScratchWarningFilter, on_lerobot_start
 
-    logger = logging.getLogger("lerobot.configs.eval")
-    scratch = logging.LogRecord("lerobot.configs.eval", logging.WARNING, "", 0, "built from scratch", (), None)
-    other = logging.LogRecord("lerobot.configs.eval", logging.WARNING, "", 0, "something else", (), None)
+    def record(name, msg):
+        return logging.LogRecord(name, logging.WARNING, "", 0, msg, (), None)
+
+    logger, root = logging.getLogger("lerobot.configs.eval"), logging.getLogger()
+    scratch = record("lerobot.configs.eval", "built from scratch")
+    factory = record("root", "You are instantiating a policy from scratch and its features are parsed from an env")
+    other = record("lerobot.configs.eval", "something else")
     try:
         on_lerobot_start(["--policy.type=bgr", "--policy.base_policy_path=/b"])
         on_lerobot_start(["--policy.type=bgr", "--policy.base_policy_path=/b"])  # again: replaced, not stacked
-        assert sum(isinstance(f, ScratchWarningFilter) for f in logger.filters) == 1
-        assert not logger.filter(scratch) and logger.filter(other)
-        on_lerobot_start(["--policy.type=diffusion"])  # any other run keeps LeRobot's warning
-        assert logger.filter(scratch)
+        assert sum(isinstance(f, ScratchWarningFilter) for f in logger.filters + root.filters) == 2
+        assert not logger.filter(scratch) and not root.filter(factory) and logger.filter(other)
+        assert root.filter(record("root", "built from scratch"))  # each line on its own logger only
+        on_lerobot_start(["--policy.type=diffusion"])  # any other run keeps LeRobot's warnings
+        assert logger.filter(scratch) and root.filter(factory)
+        probe = record("lerobot.utils.import_utils", "Could not load libtorchcodec.\nFFmpeg version 8: ...\n"
+                       "'torchcodec' is installed but cannot be loaded (see the error above). Falling back to 'pyav' "
+                       "as a default decoder.")  # fmt: skip
+        assert logging.getLogger("lerobot.utils.import_utils").filter(probe)  # kept, but one line
+        assert probe.getMessage() == (
+            "'torchcodec' is installed but cannot be loaded. Falling back to 'pyav' as a default decoder.")
         (tmp_path / "config.json").write_text("{not json")
         with caplog.at_level(logging.ERROR):
             message = on_lerobot_start([f"--policy.path={tmp_path}"])
