@@ -103,6 +103,8 @@ class Calibration:
     margin: float
     # conformal rule only: the stated bound on the chance that a new successful rollout is cut
     target_false_trigger_rate: float | None = None
+    # training-conditional rule only: the chance that the stated rate holds for this calibration (None: marginal)
+    confidence: float | None = None
 
     @property
     def n_used(self) -> int:
@@ -118,6 +120,7 @@ class Calibration:
             "quantile": self.quantile,
             "margin": self.margin,
             "target_false_trigger_rate": self.target_false_trigger_rate,
+            "confidence": self.confidence,
         }
 
 
@@ -161,6 +164,32 @@ def calibrate_progress_ratio(
     return Calibration(ratio, minima, quantile, margin)
 
 
+def conformal_rank(n: int, alpha: float, confidence: float | None = None) -> int:
+    """Which smallest of ``n`` exchangeable scores to threshold at so that a new one falls below it with chance at
+    most ``alpha`` (0: none works).
+
+    ``confidence`` None: the marginal split-conformal rank ``floor(alpha (n + 1))`` (the bound holds on average
+    over calibration sets). A number: the training-conditional (PAC) rank, the largest ``j`` whose threshold's
+    miss rate exceeds ``alpha`` with probability at most ``1 - confidence`` over calibration sets. The miss rate
+    of the ``j``-th smallest of ``n`` continuous scores is Beta(j, n + 1 - j)-distributed, and
+    ``P(Beta(j, n + 1 - j) > alpha) = P(Binomial(n, alpha) < j)``, so ``j`` is the largest with
+    ``P(Binomial(n, alpha) <= j - 1) <= 1 - confidence`` (Vovk 2012, "Conditional validity of inductive
+    conformal predictors")."""
+    if not 0 < alpha < 1:
+        raise ValueError(f"target_false_trigger_rate must lie in (0, 1), got {alpha}")
+    if confidence is None:
+        return math.floor(alpha * (n + 1))
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    cdf, j = 0.0, 0
+    for i in range(n):  # cdf = P(Binomial(n, alpha) <= i)
+        cdf += math.comb(n, i) * alpha**i * (1 - alpha) ** (n - i)
+        if cdf > 1 - confidence:
+            break
+        j = i + 1
+    return j
+
+
 def conformal_progress_ratio(
     successful_traces: Sequence[Tensor],
     *,
@@ -170,6 +199,7 @@ def conformal_progress_ratio(
     target_false_trigger_rate: float,
     margin: float = 1.0,
     judged: Sequence[Tensor] | None = None,
+    confidence: float | None = None,
 ) -> Calibration:
     """``progress_ratio`` with a stated bound on cutting a successful attempt (split-conformal, beyond the paper).
 
@@ -185,7 +215,9 @@ def conformal_progress_ratio(
     the monitor would cut them at any ratio, and leaving them out would break the bound. Needs
     ``n >= 1 / alpha - 1`` scores; fewer cannot bound the rate. With ``judged`` (one mask per rollout, the
     steps the monitor may trigger at under a ``judge`` rule) the scores, and so the bound, are those of that
-    rule; the masks come from the same rollouts, so exchangeability is unchanged.
+    rule; the masks come from the same rollouts, so exchangeability is unchanged. ``confidence`` (e.g. 0.9) asks
+    for the training-conditional bound instead (:func:`conformal_rank`): the rate holds with that probability for
+    *this* calibration, not only on average over calibrations; it needs more rollouts for the same rate.
     """
     if not 0 < target_false_trigger_rate < 1:
         raise ValueError(f"target_false_trigger_rate must lie in (0, 1), got {target_false_trigger_rate}")
@@ -195,11 +227,18 @@ def conformal_progress_ratio(
         raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
     minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
     n = len(minima)
-    j = math.floor(target_false_trigger_rate * (n + 1))
+    j = conformal_rank(n, target_false_trigger_rate, confidence)
     if j < 1:
+        need = (
+            math.ceil(1 / target_false_trigger_rate - 1)
+            if confidence is None
+            else next(
+                m for m in range(n + 1, 100 * n + 1000) if conformal_rank(m, target_false_trigger_rate, confidence) >= 1
+            )
+        )
         raise ValueError(
-            f"{n} successful rollouts cannot bound the false-trigger rate at {target_false_trigger_rate}: "
-            f"it needs at least {math.ceil(1 / target_false_trigger_rate - 1)}"
+            f"{n} successful rollouts cannot bound the false-trigger rate at {target_false_trigger_rate}"
+            f"{'' if confidence is None else f' with confidence {confidence}'}: it needs at least {need}"
         )
     score = sorted(minima)[j - 1]
     if score <= 0:
@@ -209,4 +248,4 @@ def conformal_progress_ratio(
             f"false-trigger rate under it; check the value head (lerobot-bgr value-report)"
         )
     ratio = min(1.0, margin * score)
-    return Calibration(ratio, minima, j / (n + 1), margin, target_false_trigger_rate)
+    return Calibration(ratio, minima, j / (n + 1), margin, target_false_trigger_rate, confidence)

@@ -173,6 +173,9 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
     assert conformal["target_false_trigger_rate"] == 0.5 and conformal["quantile"] == 0.5
     few = calibration_record(outcomes, [slow, stuck], monitor, target_rate=0.1)
     assert few["progress_ratio"] == 1.0 and "it needs at least 9" in few["reason"]
+    pac = calibration_record(outcomes, [slow, stuck], monitor, target_rate=0.1, confidence=0.9)
+    # P(Binomial(n, 0.1) = 0) <= 0.1 first at n = 22: the training-conditional rule needs 22 successes for j = 1
+    assert pac["progress_ratio"] == 1.0 and "with confidence 0.9: it needs at least 22" in pac["reason"]
     assert few["per_rollout_min_ratio"] == [pytest.approx(min_progress_ratio(slow, 20, 2.0, RATE))]  # still kept
 
 
@@ -291,6 +294,14 @@ def test_monitor_replay_calibrates_on_half_the_successes_and_measures_on_the_oth
     assert calibrated["detected"] == 1 and calibrated["delay_mean"] > 0
 
 
+def test_calibrate_refuses_a_confidence_without_a_rate(tmp_path):
+    from lerobot_bgr_tools.cli import main
+
+    argv = ["calibrate", "--base", "b", "--value", "v", "--env", "bgr_point", "--out", str(tmp_path / "c.json")]
+    with pytest.raises(SystemExit, match="--confidence qualifies --target-false-trigger-rate"):
+        main([*argv, "--confidence", "0.9"])
+
+
 @pytest.mark.parametrize("flag", [["--episodes", "32"], ["--seed", "7"], ["--horizon", "100"]])
 def test_calibrate_with_rollouts_refuses_the_flags_the_recording_fixed(flag, tmp_path):
     """``lerobot-bgr calibrate --rollouts``: --episodes/--seed/--horizon are refused, even at their default value,
@@ -320,3 +331,37 @@ def test_calibration_record_under_a_judge_rule_scores_only_the_judged_steps():
     assert judged["progress_ratio"] > paper["progress_ratio"]
     pairs = zip([regrasp, steady], before_grasp, strict=True)
     assert judged["per_rollout_min_ratio"] == [pytest.approx(min_progress_ratio(t, 20, 2.0, RATE, m)) for t, m in pairs]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 80), st.sampled_from([0.05, 0.1, 0.2, 0.3]), st.sampled_from([0.5, 0.8, 0.9, 0.95]))
+def test_training_conditional_rank_is_the_largest_whose_binomial_tail_stays_under_delta(n, alpha, confidence):
+    """Brute force: P(Binomial(n, alpha) < j) summed term by term in exact fractions."""
+    from fractions import Fraction
+
+    from lerobot_bgr.calibration import conformal_rank
+
+    a = Fraction(alpha)
+
+    def tail(j):  # P(Binomial(n, alpha) < j)
+        return sum(math.comb(n, i) * a**i * (1 - a) ** (n - i) for i in range(j))
+
+    j = conformal_rank(n, alpha, confidence)
+    assert 0 <= j <= n
+    assert j == 0 or tail(j) <= 1 - Fraction(confidence) + Fraction(1, 10**12)
+    assert j == n or tail(j + 1) > 1 - Fraction(confidence) - Fraction(1, 10**12)
+
+
+def test_training_conditional_rate_holds_for_all_but_one_minus_confidence_of_calibrations():
+    """A known answer: scores uniform on (0, 1), so a threshold's false-trigger rate is the threshold itself. Over
+    many seeded calibration sets the marginal rule's rate averages at most alpha but exceeds it often; the
+    training-conditional rule's exceeds it in at most 1 - confidence of them."""
+    from lerobot_bgr.calibration import conformal_rank
+
+    gen, n, alpha, confidence, draws = torch.Generator().manual_seed(0), 100, 0.1, 0.9, 4000
+    scores = torch.rand(draws, n, generator=gen).sort(-1).values
+    marginal = scores[:, conformal_rank(n, alpha) - 1]
+    pac = scores[:, conformal_rank(n, alpha, confidence) - 1]
+    assert float(marginal.mean()) <= alpha + 0.005 and float((marginal > alpha).float().mean()) > 0.3
+    assert float((pac > alpha).float().mean()) <= (1 - confidence) + 0.015
+    assert float(pac.mean()) > 0.5 * alpha  # not vacuous: still close to the target

@@ -46,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(needs >= 1/rate - 1 successful rollouts; --quantile is then unused)",
     )
     parser.add_argument(
+        "--confidence",
+        type=float,
+        default=None,
+        help="with --target-false-trigger-rate: hold the rate with this probability for this calibration (the "
+        "training-conditional rule, e.g. 0.9; needs more rollouts) instead of on average over calibrations",
+    )
+    parser.add_argument(
         "--rollouts",
         type=Path,
         default=None,
@@ -84,7 +91,8 @@ def _rate(monitor: dict) -> float:
 
 
 def calibration_record(
-    outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9, target_rate=None, judged=None, judge="always"
+    outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9, target_rate=None, judged=None, judge="always",
+    confidence=None,
 ) -> dict:
     """What the results keep: the ratio, what it came from, or why the paper's 1 stays.
 
@@ -109,7 +117,7 @@ def calibration_record(
         if target_rate is not None:
             cal = conformal_progress_ratio(
                 successes, k=k, n_std=n_std, expected_progress_per_step=rate, target_false_trigger_rate=target_rate,
-                margin=margin, judged=masks,
+                margin=margin, judged=masks, confidence=confidence,
             )  # fmt: skip
         else:
             cal = calibrate_progress_ratio(
@@ -127,6 +135,8 @@ def calibration_record(
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
     :func:`calibrate_from_rollouts`)."""
+    if args.confidence is not None and args.target_false_trigger_rate is None:
+        raise SystemExit("--confidence qualifies --target-false-trigger-rate: give the rate too")
     if args.rollouts is not None:
         given = [f for f, v in (("--episodes", args.episodes), ("--seed", args.seed), ("--horizon", args.horizon))
                  if v is not None]  # fmt: skip
@@ -135,7 +145,7 @@ def run(args: argparse.Namespace) -> dict:
         return calibrate_from_rollouts(
             args.base, args.value, args.env, args.rollouts, args.out, k=args.k, n_std=args.n_std,
             quantile=args.quantile, margin=args.margin, target_false_trigger_rate=args.target_false_trigger_rate,
-            **judge_args(args),
+            confidence=args.confidence, **judge_args(args),
         )  # fmt: skip
     return calibrate(
         args.base,
@@ -146,6 +156,7 @@ def run(args: argparse.Namespace) -> dict:
         **{k: getattr(args, k) for k in ("horizon", "k", "n_std", "quantile", "margin")},
         batch_size=args.batch_size,
         target_false_trigger_rate=args.target_false_trigger_rate,
+        confidence=args.confidence,
         **judge_args(args),
     )
 
@@ -177,6 +188,7 @@ def calibrate(
     margin: float = 0.9,
     batch_size: int = 8,
     target_false_trigger_rate: float | None = None,
+    confidence: float | None = None,
     judge: str = "always",
     obstruction_lag: float | None = None,
     grasp_threshold: float | None = None,
@@ -223,7 +235,7 @@ def calibrate(
     record = calibration_record(
         outcomes, traces, policy.monitor_kwargs(), quantile=quantile, margin=margin,
         target_rate=target_false_trigger_rate, judged=[policy.judged_steps(g, lag) for g, lag in signals],
-        judge=judge,
+        judge=judge, confidence=confidence,
     )  # fmt: skip
     record |= {"base": base, "value": value, "env": env} | judge_record(policy)
     return write_record(record, out)
@@ -263,6 +275,7 @@ def calibrate_from_rollouts(
     quantile: float = 0.0,
     margin: float = 0.9,
     target_false_trigger_rate: float | None = None,
+    confidence: float | None = None,
     judge: str = "always",
     obstruction_lag: float | None = None,
     grasp_threshold: float | None = None,
@@ -301,7 +314,7 @@ def calibrate_from_rollouts(
     ]
     record = calibration_record(
         episodes, traces, kwargs, quantile=quantile, margin=margin, target_rate=target_false_trigger_rate,
-        judged=judged, judge=judge,
+        judged=judged, judge=judge, confidence=confidence,
     )  # fmt: skip
     record |= {"base": base, "value": value, "env": env, "rollouts": str(rollouts)} | judge_record(policy)
     return write_record(record, out)
