@@ -75,7 +75,7 @@ def test_streams_are_refused_for_a_sampler_that_draws_at_every_step(ckpts):
     policy.base.config.noise_scheduler_type = "DDPM"
     with pytest.raises(ValueError, match="DDIM"):
         policy.seed_noise([0, 1])
-    streams = NoiseStreams(make_bgr(*ckpts)[0].base, [5, 6])
+    streams = NoiseStreams(make_bgr(*ckpts)[0].sampler, [5, 6])
     with pytest.raises(ValueError, match="seeded for 2 envs"):
         streams.draw(torch.tensor([2]), torch.tensor([1]))
 

@@ -8,7 +8,8 @@ from point_policies import REPO, make_bgr, make_checkpoint, point_value_config, 
 
 from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
-from lerobot_policy_bgr.bgr.sampling import generate_candidates, generate_chunks, inference_steps, splits_encoding
+from lerobot_policy_bgr.bgr.samplers import SAMPLERS, DiffusionSampler, sampler_for
+from lerobot_policy_bgr.bgr.sampling import generate_candidates, generate_chunks
 
 
 @pytest.fixture(scope="module", params=["state", "pixels_state"])
@@ -37,17 +38,17 @@ def policy(request, tmp_path_factory):
 
 
 def test_the_split_sampler_equals_repeated_rows(policy):
-    assert splits_encoding(policy.base)
-    history = policy._state.history
+    assert isinstance(policy.sampler, DiffusionSampler)
+    history, sampler = policy._state.history, policy.sampler
     env_ids, counts = torch.tensor([2, 0, 1]), torch.tensor([3, 1, 10])
     noise = torch.randn(14, policy.base.config.horizon, 2, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
-        fast = generate_chunks(policy.base, history, env_ids, counts, noise, encode_once=True)
-        slow = generate_chunks(policy.base, history, env_ids, counts, noise, encode_once=False)
+        fast = generate_chunks(sampler, history, env_ids, counts, noise, encode_once=True)
+        slow = generate_chunks(sampler, history, env_ids, counts, noise, encode_once=False)
         # and what one call per env gives
         single = torch.cat(
             [
-                generate_chunks(policy.base, history, e[None], c[None], n, encode_once=False)
+                generate_chunks(sampler, history, e[None], c[None], n, encode_once=False)
                 for e, c, n in zip(env_ids, counts, noise.split(counts.tolist()), strict=True)
             ]
         )
@@ -69,7 +70,7 @@ def test_each_observation_is_encoded_once_per_env(policy):
     model._prepare_global_conditioning = counting
     try:
         with torch.no_grad():
-            generate_chunks(policy.base, policy._state.history, torch.tensor([0, 2]), torch.tensor([10, 10]))
+            generate_chunks(policy.sampler, policy._state.history, torch.tensor([0, 2]), torch.tensor([10, 10]))
             policy.config.encode_once = False
             policy.sample_chunks(torch.tensor([0, 2]), torch.tensor([10, 10]))
     finally:
@@ -78,24 +79,27 @@ def test_each_observation_is_encoded_once_per_env(policy):
     assert calls == [2, 20]  # 2 envs' histories encoded, against 20 repeated rows
 
 
-def test_a_base_without_the_split_sampler_is_sampled_on_repeated_rows(policy):
-    class Opaque:
-        """A policy that only offers LeRobot's public predict_action_chunk."""
+def test_the_adapter_refuses_a_lerobot_without_the_internals_it_calls_and_other_types_are_named(policy):
+    """No silent fallback: a diffusion policy whose model lost a method the adapter calls is refused when the
+    adapter is built (a LeRobot upgrade fails loudly, not slowly); a policy type without an adapter is refused
+    naming what a base must provide."""
+    assert set(DiffusionSampler.INTERNALS) <= set(dir(policy.base.diffusion))  # pinned: LeRobot 0.6.1 has them
+    model = policy.base.diffusion
+    real = type(model)._prepare_global_conditioning
+    try:
+        del type(model)._prepare_global_conditioning
+        with pytest.raises(RuntimeError, match="lacks \\['_prepare_global_conditioning'\\]"):
+            DiffusionSampler(policy.base)
+    finally:
+        type(model)._prepare_global_conditioning = real
 
-        config = policy.base.config
+    class ACTLike:
+        class config:
+            type = "act"
 
-        def __init__(self):
-            self.rows = None
-
-        def predict_action_chunk(self, batch, noise=None):
-            self.rows = next(iter(batch.values())).shape[0]
-            return policy.base.predict_action_chunk(batch, noise=noise)
-
-    opaque = Opaque()
-    assert not splits_encoding(opaque)
-    with torch.no_grad():
-        out = generate_chunks(opaque, policy._state.history, torch.tensor([1]), torch.tensor([4]))
-    assert out.shape[0] == 4 and opaque.rows == 4
+    with pytest.raises(ValueError, match="cannot wrap a 'act' base: it needs a policy that samples action chunks"):
+        sampler_for(ACTLike())
+    assert "diffusion" in SAMPLERS
 
 
 def test_the_paper_path_is_still_available(policy):
@@ -114,7 +118,7 @@ def test_the_paper_path_is_still_available(policy):
 def test_candidates_can_be_denoised_in_fewer_steps_and_single_chunks_keep_the_bases(policy):
     """``candidate_steps``: the rows of envs drawing several chunks run that many UNet passes, an env drawing one
     keeps the base's; each part equals what a whole call at its own step count gives (same noise)."""
-    history = policy._state.history
+    history, sampler = policy._state.history, policy.sampler
     base = policy.base
     own = base.diffusion.num_inference_steps
     env_ids, counts = torch.tensor([2, 0, 1]), torch.tensor([3, 1, 4])
@@ -124,19 +128,21 @@ def test_candidates_can_be_denoised_in_fewer_steps_and_single_chunks_keep_the_ba
     base.diffusion.unet.forward = lambda x, *a, **k: calls.append(x.shape[0]) or unet_forward(x, *a, **k)
     try:
         with torch.no_grad():
-            mixed = generate_candidates(base, history, env_ids, counts, noise, candidate_steps=3)
+            mixed = generate_candidates(sampler, history, env_ids, counts, noise, candidate_steps=3)
             assert sorted(calls) == sorted([1] * own + [7] * 3)  # env 0 alone at the base's steps, 3 + 4 rows at 3
             assert base.diffusion.num_inference_steps == own  # restored
-            with inference_steps(base, 3):
-                fewer = generate_chunks(base, history, env_ids, counts, noise)
-            full = generate_chunks(base, history, env_ids, counts, noise)
-            unchanged = generate_candidates(base, history, env_ids, counts, noise, candidate_steps=None)
+            fewer = generate_chunks(sampler, history, env_ids, counts, noise, steps=3)
+            full = generate_chunks(sampler, history, env_ids, counts, noise)
+            unchanged = generate_candidates(sampler, history, env_ids, counts, noise, candidate_steps=None)
+            reference = generate_chunks(sampler, history, env_ids, counts, noise, encode_once=False, steps=3)
+            assert base.diffusion.num_inference_steps == own
     finally:
         base.diffusion.unet.forward = unet_forward
     many = torch.tensor([True] * 3 + [False] + [True] * 4)
     torch.testing.assert_close(mixed[many], fewer[many], atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(mixed[~many], full[~many], atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(unchanged, full, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(reference, fewer, atol=1e-5, rtol=1e-4)  # the public sampler at 3 steps agrees
     assert not torch.allclose(fewer[many], full[many], atol=1e-3)  # fewer steps do change the candidates
 
 

@@ -17,6 +17,7 @@ from lerobot_bgr.telemetry import StepRecord
 from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
 from lerobot_policy_bgr.bgr.rollout_state import RolloutState, TelemetryFile, check_inputs
+from lerobot_policy_bgr.bgr.samplers import sampler_for
 from lerobot_policy_bgr.bgr.sampling import NoiseStreams, generate_candidates
 from lerobot_policy_bgr.bgr.subpolicies import SubPolicy, check_compatibility, make_sub_policies
 from lerobot_policy_bgr.checkpoint_safety import check_bgr_checkpoint, local_checkpoint
@@ -51,6 +52,7 @@ class BGRPolicy(PreTrainedPolicy):
         # sub-policies as submodules (their weights are saved in subfolders); processors as plain attributes
         self.base, self.value = base.policy, value.policy
         self._base_io, self._value_io = base, value
+        self.sampler = sampler_for(self.base)  # the base type's adapter (lerobot_policy_bgr.bgr.samplers), or refused
         if not config.trains_base:
             self.base.requires_grad_(False)
         # geometry is checked against the real features as soon as the policy could act
@@ -225,7 +227,7 @@ class BGRPolicy(PreTrainedPolicy):
         """Until the next :meth:`reset`, env ``i`` of the rollout draws its diffusion noise from a stream seeded
         by ``seeds[i]`` (common random numbers for comparing methods on matched start states; refused for a
         base that does not denoise deterministically: :class:`~lerobot_policy_bgr.bgr.sampling.NoiseStreams`)."""
-        self._noise = NoiseStreams(self.base, seeds)
+        self._noise = NoiseStreams(self.sampler, seeds)
 
     def _check_finite(self, batch: dict[str, Tensor]) -> None:
         for key, x in batch.items():
@@ -279,9 +281,8 @@ class BGRPolicy(PreTrainedPolicy):
         # normalised [R, n_action_steps, A]; each env's observations encoded once for all its candidates, which
         # are denoised in candidate_num_inference_steps steps where set
         cfg = self.config
-        actions = generate_candidates(
-            self.base, self._state.history, env_ids, counts, noise, cfg.encode_once, cfg.candidate_num_inference_steps
-        )
+        steps = cfg.candidate_num_inference_steps
+        actions = generate_candidates(self.sampler, self._state.history, env_ids, counts, noise, cfg.encode_once, steps)
         chunks = self.base_sub.postprocessor(actions).cpu()
         bad = ~torch.isfinite(chunks.flatten(1)).all(-1)
         if bad.any():
