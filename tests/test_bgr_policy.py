@@ -283,6 +283,14 @@ def test_bundle_two_checkpoints_into_one_bgr_checkpoint(ckpts, tmp_path):
         torch.testing.assert_close(a, b, msg=k)
     with pytest.raises(SystemExit, match="exists and is not empty"):
         main(args)
+    # a refused calibration (the paper's ratio kept, with the reason) is not shipped silently
+    cal.write_text(json.dumps({"progress_ratio": 1.0, "k": 8, "n_std": 2.0, "reason": "conformal refused: ..."}))
+    refused = ["bundle", "--base", str(base), "--value", str(value), "--calibration", str(cal)]
+    with pytest.raises(SystemExit, match=r"was refused \(conformal refused: ...\).*--allow-refused-calibration"):
+        main([*refused, "--out", str(tmp_path / "refused")])
+    assert not (tmp_path / "refused").exists()
+    assert main([*refused, "--out", str(tmp_path / "allowed"), "--allow-refused-calibration"]) == 0
+    assert BGRPolicy.from_pretrained(tmp_path / "allowed").config.progress_ratio == 1.0
 
 
 def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):

@@ -19,7 +19,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="the bgr checkpoint directory to write")
     parser.add_argument("--action-space", default="absolute_ee", help="absolute_ee | delta_ee | joint_position")
     parser.add_argument(
-        "--calibration", type=Path, help="a `lerobot-bgr calibrate` output: its progress_ratio (and k, n_std)"
+        "--calibration",
+        type=Path,
+        help="a `lerobot-bgr calibrate` output: its progress_ratio (and k, n_std, judge); a refused calibration "
+        "(one that kept the paper's 1 and says why) is refused",
+    )
+    parser.add_argument(
+        "--allow-refused-calibration",
+        action="store_true",
+        help="bundle a refused calibration all the same (its ratio is the paper's 1, whose false-trigger rate on "
+        "your task is not known)",
     )
     parser.add_argument(
         "--set",
@@ -92,11 +101,29 @@ def bundle(
     return out
 
 
+def calibration_overrides(path: Path, allow_refused: bool = False) -> dict:
+    """The bgr fields a ``lerobot-bgr calibrate`` output sets: its ratio and the monitor settings it is for."""
+    try:
+        cal = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"--calibration {path}: cannot read it ({e})") from None
+    missing = [k for k in ("progress_ratio", "k", "n_std") if k not in cal]
+    if missing:
+        raise SystemExit(f"--calibration {path} has no {', '.join(missing)}: is it a `lerobot-bgr calibrate` output?")
+    if cal.get("reason") and not allow_refused:
+        raise SystemExit(
+            f"--calibration {path} was refused ({cal['reason']}): it keeps the paper's progress_ratio 1, whose "
+            f"false-trigger rate on this task is not known; fix what it names, or --allow-refused-calibration"
+        )
+    return {"progress_ratio": cal["progress_ratio"], "k": cal["k"], "n_std": cal["n_std"]} | (
+        {"judge": cal["judge"]} if "judge" in cal else {}
+    )
+
+
 def run(args: argparse.Namespace) -> Path:
     overrides = _overrides(args.set)
     if args.calibration is not None:
-        cal = json.loads(args.calibration.read_text())
-        overrides = {"progress_ratio": cal["progress_ratio"], "k": cal["k"], "n_std": cal["n_std"], **overrides}
+        overrides = {**calibration_overrides(args.calibration, args.allow_refused_calibration), **overrides}
     out = bundle(args.base, args.value, args.out, args.action_space, overrides, args.push_to_hub)
     print(f"wrote the bgr checkpoint {out}: lerobot-eval --policy.path={out} ...")
     if args.push_to_hub:
