@@ -382,3 +382,44 @@ def test_the_report_pairs_methods_pooled_and_per_model_seed_with_the_sign_test()
     # seed 0: bgr alone solved 2, base alone 0; seed 1: 1 / 1 -> pooled 3 / 1, p = 2 * (1 + 4) / 16
     assert cell == f"`bgr` vs `base` 3 / 1 (p = {sign_test(3, 1):.3g}) [model 0: 2 / 0; model 1: 1 / 1]"
     assert sign_test(3, 1) == pytest.approx(0.625)
+
+
+def test_shards_split_whole_evaluation_batches():
+    from lerobot_bgr_tools.benchmark import parse_shard, shard_seeds
+
+    seeds = list(range(10))
+    assert shard_seeds(seeds, 3, (0, 2)) == [0, 1, 2, 6, 7, 8] and shard_seeds(seeds, 3, (1, 2)) == [3, 4, 5, 9]
+    assert sorted(shard_seeds(seeds, 3, (0, 2)) + shard_seeds(seeds, 3, (1, 2))) == seeds
+    assert shard_seeds(seeds, 3, None) == seeds and parse_shard("1/4") == (1, 4)
+    for bad in ("2/2", "x/2", "1"):
+        with pytest.raises(Exception, match="--shard"):
+            parse_shard(bad)
+
+
+@pytest.mark.slow
+def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path):
+    """``--shard 0/2`` and ``--shard 1/2`` (each its own output, the same demos and models), merged by
+    merge_results, equal a one-process run field for field in ``episodes`` and in every summary."""
+    import shutil
+    from dataclasses import replace
+
+    from lerobot_bgr_tools.benchmark import benchmark
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.studies.merge_results import merge
+
+    preset = replace(PRESETS["smoke"], episodes=4)  # two evaluation batches of 2
+    whole = benchmark(preset, tmp_path / "whole", preset_name="smoke", workers=1)
+    shards = []
+    for i in (1, 0):  # in either order
+        out = tmp_path / f"shard{i}"
+        out.mkdir()
+        shutil.copytree(tmp_path / "whole" / "models", out / "models")  # trained once, reused
+        shards.append(benchmark(preset, out, preset_name="smoke", workers=1, data_root=tmp_path / "whole" / "data",
+                                shard=(i, 2)))  # fmt: skip
+    assert {len(s["episodes"]["bgr_point/test"]["base"][0]) for s in shards} == {2}
+    merged = merge(shards)
+    assert merged["episodes"] == whole["episodes"]
+    for metric in ("success", "time_to_success", "recoveries", "detection_delay"):
+        assert merged[metric] == whole[metric], metric
+    with pytest.raises(SystemExit, match="need each of 0/2 .. 1/2 once"):
+        merge([shards[0], shards[0]])

@@ -81,6 +81,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "perturbed variants; held out from the calibration's and the evaluation's)",
     )
     parser.add_argument(
+        "--shard",
+        type=parse_shard,
+        default=None,
+        metavar="I/N",
+        help="evaluate only shard I of N (0-based) of the start states, split by whole evaluation batches so that "
+        "every episode runs as in one run; any scheduler can run the N shards, each with its own --output, and "
+        "benchmarks/merge_results.py joins them (demos, training, calibration and gate are redone in each)",
+    )
+    parser.add_argument(
         "--workers",
         type=int,
         default=min(2, os.cpu_count() or 1),
@@ -225,6 +234,27 @@ def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
     return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"I/N"`` -> ``(I, N)`` with ``0 <= I < N``, or an error naming the flag."""
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard takes I/N (e.g. 0/2), got {text!r}") from None
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"--shard I/N needs 0 <= I < N, got {text!r}")
+    return i, n
+
+
+def shard_seeds(seeds: list[int], batch_size: int, shard: tuple[int, int] | None) -> list[int]:
+    """Shard ``I/N``'s start states: every N-th evaluation batch from batch I (all of them without a shard), so a
+    sharded episode runs in the same batch, with the same neighbours, as in one run."""
+    if shard is None:
+        return list(seeds)
+    i, n = shard
+    batches = [seeds[b : b + batch_size] for b in range(0, len(seeds), batch_size)]
+    return [s for batch in batches[i::n] for s in batch]
+
+
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr benchmark``: the parsed flags passed to :func:`benchmark`."""
     preset = select_model_seeds(
@@ -243,6 +273,7 @@ def run(args: argparse.Namespace) -> dict:
         gate_only=getattr(args, "gate_only", False),
         common_noise=getattr(args, "common_noise", True),
         block=getattr(args, "block", "development"),
+        shard=getattr(args, "shard", None),
     )
 
 
@@ -270,6 +301,7 @@ def benchmark(
     gate_only: bool = False,
     common_noise: bool = True,
     block: str = "development",
+    shard: tuple[int, int] | None = None,
 ) -> dict:
     """Demos -> base and value head -> calibration -> the four methods on matched start states, for every task
     of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
@@ -279,6 +311,9 @@ def benchmark(
     from lerobot_bgr_tools.evaluate import summarize
     from lerobot_bgr_tools.provenance import provenance
 
+    if shard is not None and not shard_seeds(list(range(preset.episodes)), preset.batch_size, shard):
+        raise SystemExit(f"--shard {shard[0]}/{shard[1]} holds none of the {preset.episodes} start states (batches "
+                         f"of {preset.batch_size}): use fewer shards")  # fmt: skip
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -292,6 +327,8 @@ def benchmark(
             gate_seed=gate_seed, calibration_seed=calibration_seed,
         ),  # fmt: skip
     }
+    if shard is not None:
+        results["shard"] = list(shard)
     traces = {}
     for env_type, variants in preset.tasks.items():
         horizon = preset.horizon_of(env_type)
@@ -318,7 +355,7 @@ def benchmark(
             write_gate(results, out)
             log_line(f"{env_type}: gate measured; wrote {out / 'results.json'} (no BGR evaluation: --gate-only)")
             continue
-        eval_seeds = list(range(eval_seed, eval_seed + preset.episodes))
+        eval_seeds = shard_seeds(list(range(eval_seed, eval_seed + preset.episodes)), preset.batch_size, shard)
         jobs = [
             EvalJob(
                 env_type,

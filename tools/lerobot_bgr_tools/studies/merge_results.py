@@ -1,8 +1,11 @@
-"""Merge ``lerobot-bgr benchmark`` runs of one preset over disjoint tasks (e.g. ``--tasks bgr_so101`` and
-``--tasks bgr_fetch`` run apart) into one results folder: ``results.json``, ``results.md``, ``success.png``,
-``trigger_times.png``, and each run's trace / grasp-point figures copied over.
+"""Merge ``lerobot-bgr benchmark`` runs of one preset into one results folder: runs over disjoint tasks (e.g.
+``--tasks bgr_so101`` and ``--tasks bgr_fetch`` run apart), or the shards of one run (``--shard 0/2`` and
+``--shard 1/2``, each with its own ``--output``), whose episodes are joined in start-state order and summarised
+again. Writes ``results.json``, ``results.md``, ``success.png``, ``trigger_times.png``, and each run's trace /
+grasp-point figures copied over.
 
     python benchmarks/merge_results.py --out benchmarks/results/quick_peers runs/so101 runs/fetch
+    python benchmarks/merge_results.py --out runs/caddy runs/caddy_shard0 runs/caddy_shard1
 """
 
 from __future__ import annotations
@@ -19,8 +22,41 @@ PER_KEY = ("success", "time_to_success", "time_to_success_with_recovery", "recov
 PER_TASK = ("calibration", "expert_mean_length", "gate", "gate_label")
 
 
+def merge_shards(parts: list[dict]) -> dict:
+    """One results dict from the shards ``0/N .. N-1/N`` of one run: episodes joined by start state, every
+    summary recomputed from them; calibration and gate (redone in each shard) must agree."""
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.evaluate import EpisodeOutcome, summarize
+
+    first = parts[0]
+    n = first["shard"][1]
+    if sorted(tuple(p.get("shard", ())) for p in parts) != [(i, n) for i in range(n)]:
+        raise SystemExit(f"shards {[p.get('shard') for p in parts]}: need each of 0/{n} .. {n - 1}/{n} once")
+    for p in parts[1:]:
+        for k in ("preset", "config", *PER_TASK):
+            if p.get(k) != first.get(k):
+                raise SystemExit(f"the shards differ in {k}: they are not shards of one run")
+    merged = {k: v for k, v in first.items() if k not in (*PER_KEY, "shard", "wall_s")}
+    merged.update({k: {} for k in PER_KEY})
+    for key in first["episodes"]:
+        env_type = key.split("/")[0]
+        horizon = PRESETS[first["preset"]].horizon_of(env_type)
+        for method in first["episodes"][key]:
+            per_model = [sorted((e for p in parts for e in p["episodes"][key][method][m]), key=lambda e: e["seed"])
+                         for m in range(len(first["episodes"][key][method]))]  # fmt: skip
+            merged["episodes"].setdefault(key, {})[method] = per_model
+            for metric, value in summarize([[EpisodeOutcome(**e) for e in m] for m in per_model], horizon).items():
+                merged[metric].setdefault(key, {})[method] = value
+    merged["wall_s"] = sum(p["wall_s"] for p in parts)
+    merged["parts"] = [{"shard": p["shard"], "wall_s": p["wall_s"], "provenance": p.get("provenance")} for p in parts]
+    return merged
+
+
 def merge(parts: list[dict]) -> dict:
-    """One results dict from runs of the same preset and config whose tasks do not overlap."""
+    """One results dict from runs of the same preset and config whose tasks do not overlap (or, where every run
+    is a shard, :func:`merge_shards`)."""
+    if all("shard" in p for p in parts):
+        return merge_shards(parts)
     first = parts[0]
     for p in parts[1:]:  # the same preset settings, except which of its tasks each run did (--tasks)
         diff = sorted(k for k in set(p["config"]) | set(first["config"]) - {"tasks"}
