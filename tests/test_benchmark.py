@@ -258,7 +258,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
         trained.append((policy_type, n_steps))
         return out
 
-    def fake_run_jobs(jobs, workers):
+    def fake_run_jobs(jobs, workers, executor="local", address=None):
         raise Evaluating
 
     monkeypatch.setattr(lerobot_bgr_tools.collect, "collect", lambda request: None)
@@ -423,3 +423,25 @@ def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path):
         assert merged[metric] == whole[metric], metric
     with pytest.raises(SystemExit, match="need each of 0/2 .. 1/2 once"):
         merge([shards[0], shards[0]])
+
+
+@pytest.mark.slow
+def test_the_ray_executor_gives_the_episodes_of_a_local_run(tmp_path):
+    """``--executor ray`` (a local Ray of 2 CPUs; the ``ray`` extra, which CI installs): the same jobs as Ray tasks
+    give the local pool's episodes field for field."""
+    import shutil
+    from dataclasses import replace
+
+    import ray  # noqa: F401  (the extra is installed wherever this suite runs: no skip)
+
+    from lerobot_bgr_tools.benchmark import benchmark
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+
+    preset = replace(PRESETS["smoke"], episodes=4)
+    local = benchmark(preset, tmp_path / "local", preset_name="smoke", workers=2)
+    (tmp_path / "ray").mkdir()
+    shutil.copytree(tmp_path / "local" / "models", tmp_path / "ray" / "models")
+    on_ray = benchmark(preset, tmp_path / "ray", preset_name="smoke", workers=2, executor="ray",
+                       data_root=tmp_path / "local" / "data")  # fmt: skip
+    assert on_ray["episodes"] == local["episodes"] and on_ray["calibration"] == local["calibration"]
+    assert on_ray["gate"] == local["gate"]

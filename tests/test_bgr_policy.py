@@ -611,3 +611,20 @@ def test_telemetry_in_memory_is_bounded_and_the_file_keeps_every_record(ckpts, t
     assert len(path.read_text().splitlines()) == 12
     with pytest.raises(ValueError, match="telemetry_max_records must be >= 1"):
         make_bgr(*ckpts, telemetry_max_records=0)
+
+
+def test_a_config_saved_before_the_core_owned_its_options_still_loads():
+    """``tests/fixtures/bgr_config_v2``: a bgr config.json (version 2) written by the plugin before ``skew`` and
+    ``recovery`` became the core's own option types, with non-default choices in each part: it loads into them."""
+    from pathlib import Path
+
+    from lerobot_bgr.recovery_options import RecoveryOptions
+    from lerobot_bgr.skew import SkewOptions
+    from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+
+    cfg = BGRConfig.from_pretrained(Path(__file__).parent / "fixtures" / "bgr_config_v2")
+    cfg.validate()
+    assert isinstance(cfg.skew, SkewOptions) and isinstance(cfg.recovery, RecoveryOptions)
+    assert (cfg.skew.min_distance, cfg.skew.avoid, cfg.recovery.local_retries) == (0.05, "before_grasp", 1)
+    opts = cfg.monitor_options()
+    assert (opts.k, opts.stride, opts.judge, cfg.config_version) == (10, 2, "before_grasp", 2)

@@ -12,7 +12,7 @@ import argparse
 import json
 import os
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
@@ -95,9 +95,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=min(2, os.cpu_count() or 1),
         help="evaluation processes (each runs whole method x model jobs; results do not depend on it)",
     )
+    parser.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where the evaluation jobs run: a local process pool (default) or Ray tasks (pip install "
+        "'lerobot-bgr[ray]'; a local Ray of --workers CPUs unless --ray-address names a cluster)",
+    )
+    parser.add_argument("--ray-address", default=None, help="a Ray cluster's address (with --executor ray)")
 
 
-def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, horizon: int, workers: int) -> dict:
+def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, horizon: int, runner: JobRunner) -> dict:
     """Per model seed: ``progress_ratio`` from successful base rollouts on ``train`` (lerobot_bgr.calibration).
 
     The rollouts use their own start states (``first_seed`` on), not the evaluation's. Where no base rollout
@@ -111,7 +119,7 @@ def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, hor
         for seed in preset.model_seeds
         for i, part in enumerate(parts)
     ]
-    done = run_jobs(jobs, workers)
+    done = runner(jobs)
     judge = preset.bgr_args.get("judge", "always")
     out = {}
     for seed in models:
@@ -163,7 +171,7 @@ def _gate(
     preset: Preset,
     first_seed: int,
     horizon: int,
-    workers: int,
+    runner: JobRunner,
     ratio: dict,
     data: Path,
 ) -> dict:
@@ -181,7 +189,7 @@ def _gate(
         for seed in preset.model_seeds
         for v in rolled
     ]
-    done = run_jobs(jobs, workers)
+    done = runner(jobs)
     demo_length = expert_mean_length(data)
     out = {}
     for seed in preset.model_seeds:
@@ -234,6 +242,18 @@ def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
     return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})
 
 
+@dataclass(frozen=True)
+class JobRunner:
+    """Where the evaluation jobs run: ``workers`` local processes, or Ray (``executor="ray"``, ``address``)."""
+
+    workers: int = 1
+    executor: str = "local"
+    address: str | None = None
+
+    def __call__(self, jobs: list) -> dict:
+        return run_jobs(jobs, self.workers, self.executor, self.address)
+
+
 def parse_shard(text: str) -> tuple[int, int]:
     """``"I/N"`` -> ``(I, N)`` with ``0 <= I < N``, or an error naming the flag."""
     try:
@@ -269,6 +289,8 @@ def run(args: argparse.Namespace) -> dict:
         calibration_seed=args.calibration_seed,
         gate_seed=args.gate_seed,
         workers=args.workers,
+        executor=getattr(args, "executor", "local"),
+        ray_address=getattr(args, "ray_address", None),
         train_only=args.train_only,
         gate_only=getattr(args, "gate_only", False),
         common_noise=getattr(args, "common_noise", True),
@@ -297,6 +319,8 @@ def benchmark(
     calibration_seed: int = 200_000,
     gate_seed: int = 400_000,
     workers: int = 1,
+    executor: str = "local",
+    ray_address: str | None = None,
     train_only: bool = False,
     gate_only: bool = False,
     common_noise: bool = True,
@@ -315,6 +339,7 @@ def benchmark(
         raise SystemExit(f"--shard {shard[0]}/{shard[1]} holds none of the {preset.episodes} start states (batches "
                          f"of {preset.batch_size}): use fewer shards")  # fmt: skip
     torch.set_num_threads(1)
+    runner = JobRunner(workers, executor, ray_address)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     results: dict = {
@@ -339,11 +364,11 @@ def benchmark(
             continue
         ratio = {seed: {} for seed in preset.model_seeds}
         if preset.calibration_episodes:
-            cal = _calibrate(env_type, models, preset, calibration_seed, horizon, workers)
+            cal = _calibrate(env_type, models, preset, calibration_seed, horizon, runner)
             results.setdefault("calibration", {})[env_type] = cal
             ratio = {seed: {"progress_ratio": c["progress_ratio"]} for seed, c in cal.items()}
         if preset.gate_episodes:  # before any BGR number: is this a base BGR can help?
-            gate = _gate(env_type, variants, models, preset, gate_seed, horizon, workers, ratio, data)
+            gate = _gate(env_type, variants, models, preset, gate_seed, horizon, runner, ratio, data)
             results.setdefault("gate", {})[env_type] = gate
             below = [seed for seed, g in gate.items() if not g["passed"]]
             # every BGR number on this task carries the label (results.md and the figures show it)
@@ -373,7 +398,7 @@ def benchmark(
             for method in METHODS
             for seed in preset.model_seeds
         ]
-        done = run_jobs(jobs, workers)
+        done = runner(jobs)
         for variant in variants:
             key = f"{env_type}/{variant}"
             for metric in METRICS:

@@ -1,5 +1,6 @@
-"""Evaluation jobs: one method of one model on one env variant and a list of start states, and a pool that runs
-them in spawned processes under one progress bar (results do not depend on how many workers ran them)."""
+"""Evaluation jobs: one method of one model on one env variant and a list of start states, and the executors that
+run them under one progress bar (results do not depend on how many workers ran them, nor where): a local pool of
+spawned processes (the default), or a Ray cluster (``--executor ray``, the ``ray`` extra)."""
 
 from __future__ import annotations
 
@@ -92,13 +93,61 @@ def _job_in_worker(job: EvalJob) -> tuple[list, list[dict] | None]:
     return job(progress=_progress_queue.put)
 
 
-def run_jobs(jobs: list[EvalJob], workers: int) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
+EXECUTORS = ("local", "ray")
+# what a Ray worker needs from this process's environment (rendering backend, one thread per job)
+RAY_ENV_VARS = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS", "HF_HUB_OFFLINE", "HF_LEROBOT_HOME")
+
+
+def run_jobs_ray(jobs: list[EvalJob], workers: int, address: str | None = None) -> dict:
+    """The jobs as Ray tasks (one CPU each), on the cluster at ``address`` (None: a local one of ``workers``
+    CPUs). Each worker gets this process's rendering and thread settings through Ray's runtime environment; the
+    plugin must be installed where the workers run (it is, on a local cluster)."""
+    import os
+
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit("--executor ray needs Ray: pip install 'lerobot-bgr[ray]'") from None
+    from tqdm import tqdm
+
+    env_vars = {k: os.environ[k] for k in RAY_ENV_VARS if k in os.environ}
+    env_vars.setdefault("OMP_NUM_THREADS", "1")
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": address} if address else {"num_cpus": workers}
+        ray.init(runtime_env={"env_vars": env_vars}, include_dashboard=False, log_to_driver=False, **kwargs)
+    try:
+        run = ray.remote(num_cpus=1)(lambda job: job())
+        order = sorted(jobs, key=lambda j: METHODS.index(j.method), reverse=True)  # longest first
+        refs = {run.remote(j): j for j in order}
+        results = {}
+        with tqdm(total=sum(len(j.eval_seeds) for j in jobs), desc=f"{jobs[0].env_type}: {len(jobs)} on Ray") as bar:
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                j = refs[done[0]]
+                results[j.key] = ray.get(done[0])  # re-raises a worker's error here
+                bar.update(len(j.eval_seeds))
+        return results
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_jobs(
+    jobs: list[EvalJob], workers: int, executor: str = "local", address: str | None = None
+) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
     """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes.
 
     The workers are spawned (robosuite's GL contexts and torch do not survive fork) and exit with this process,
-    also when it is killed (:func:`lerobot_bgr_tools.workers.spawn_pool`)."""
+    also when it is killed (:func:`lerobot_bgr_tools.workers.spawn_pool`). ``executor="ray"``: Ray tasks instead
+    (:func:`run_jobs_ray`, ``address`` a cluster's)."""
     from tqdm import tqdm
 
+    if executor not in EXECUTORS:
+        raise ValueError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if executor == "ray":
+        return run_jobs_ray(jobs, workers, address)
     total = sum(len(j.eval_seeds) for j in jobs)
     label = f"{jobs[0].env_type}: {len(jobs)} evaluations"
     if workers <= 1:

@@ -95,6 +95,8 @@ def main() -> None:
         help="what these start states are for, recorded in the output's provenance",
     )
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument("--executor", choices=("local", "ray"), default="local", help="as lerobot-bgr benchmark's")
+    p.add_argument("--ray-address", default=None, help="a Ray cluster's address (with --executor ray)")
     p.add_argument(
         "--common-noise", action="store_true", help="each episode its own noise stream, seeded by its start state"
     )
@@ -140,7 +142,7 @@ def main() -> None:
                 jobs.append(job)
     log_line(f"{args.env}/{args.variant}: {', '.join(v[0] for v in variants)} on start states {seeds[0]}..{seeds[-1]}")
     t0 = time.time()
-    done = run_jobs(jobs, args.workers)
+    done = run_jobs(jobs, args.workers, args.executor, args.ray_address)
     episodes = {
         name: [
             [o.to_dict() for part in (0, 1) for o in done[(args.variant, method, model, 2 * i + part)][0]]
