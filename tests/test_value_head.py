@@ -297,3 +297,37 @@ def test_value_report_replays_a_calibration_and_skip_near_done(trained, dataset_
     cal.write_text("{}")
     with pytest.raises(SystemExit, match="no progress_ratio in it"):
         main([*base, "--out", str(tmp_path / "bad"), "--calibration", str(cal)])
+
+
+@pytest.mark.slow
+def test_two_process_lerobot_train_of_bgr_value_ranks_held_out_progress_like_one_process(tmp_path):
+    """``torchrun --nproc_per_node=2 lerobot-train --policy.type=bgr_value`` on CPU (gloo): the log says two
+    processes (effective batch 2 x 32), and its head ranks and fits the progress of 4 held-out point demos as a
+    one-process run of the same budget does (rank correlation >= 0.95, MAE <= 0.05)."""
+    from point_policies import REPO as POINT_REPO
+    from point_policies import record_point_demos
+
+    from lerobot_bgr_tools.value_report import load_value_head
+
+    root = tmp_path / "demos"
+    record_point_demos(root, episodes=24)
+    bin_dir = Path(sys.executable).parent
+    flags = ["--policy.type=bgr_value", "--policy.value_inputs=state", "--policy.hidden_dims=[128,128]",
+             "--policy.dropout=0.0", f"--dataset.repo_id={POINT_REPO}", f"--dataset.root={root}",
+             "--dataset.episodes=[" + ",".join(map(str, range(20))) + "]", "--policy.device=cpu",
+             "--policy.push_to_hub=false", "--steps=1500", "--batch_size=32", "--num_workers=0", "--log_freq=500",
+             "--save_freq=1500", "--env_eval_freq=0", "--wandb.enable=false", "--seed=0"]  # fmt: skip
+    held_out = LeRobotDataset(POINT_REPO, root=root, episodes=[20, 21, 22, 23])
+    for nproc in (2, 1):
+        head = [str(bin_dir / "torchrun"), f"--nproc_per_node={nproc}"] if nproc > 1 else []
+        out = tmp_path / f"run{nproc}"
+        cmd = [*head, str(bin_dir / "lerobot-train"), *flags, f"--output_dir={out}"]
+        env = os.environ | {"OMP_NUM_THREADS": "1"}
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+        assert res.returncode == 0, res.stderr[-4000:]
+        assert f"Effective batch size: 32 x {nproc} = {32 * nproc}" in res.stdout + res.stderr
+        policy, pre = load_value_head(out / "checkpoints" / "last" / "pretrained_model")
+        episodes = predict_episodes(policy, pre, held_out, 64)
+        mae = sum(float((e.expected - e.true_progress).abs().mean()) for e in episodes.values()) / len(episodes)
+        assert mae <= 0.05, (nproc, mae)
+        assert min(rank_correlation(e.expected, e.true_progress) for e in episodes.values()) >= 0.95, nproc
