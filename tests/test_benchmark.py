@@ -445,3 +445,24 @@ def test_the_ray_executor_gives_the_episodes_of_a_local_run(tmp_path):
                        data_root=tmp_path / "local" / "data")  # fmt: skip
     assert on_ray["episodes"] == local["episodes"] and on_ray["calibration"] == local["calibration"]
     assert on_ray["gate"] == local["gate"]
+
+
+def test_a_run_trained_past_the_presets_steps_stands_in_only_with_its_checkpoint_at_those_steps(tmp_path):
+    """``strong`` after ``strong_40k`` continued its base: the 20000-step checkpoint is used, never the longer one;
+    without one at the asked step the run is refused (nothing is trained)."""
+    import os
+
+    from lerobot_bgr_tools.benchmark_training import train_policy
+
+    run = tmp_path / "base"
+    for step in (2, 4):
+        (run / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+        state = run / "checkpoints" / f"{step:06d}" / "training_state"
+        state.mkdir()
+        (state / "training_step.json").write_text(json.dumps({"step": step}))
+    os.symlink("000004", run / "checkpoints" / "last")
+    args = ("diffusion", tmp_path / "no-demos-needed", run)
+    assert train_policy(*args, 2, 0, ()) == run / "checkpoints" / "000002" / "pretrained_model"
+    assert train_policy(*args, 4, 0, ()) == run / "checkpoints" / "last" / "pretrained_model"
+    with pytest.raises(SystemExit, match="trained to step 4, past the 3 asked, and keeps no checkpoint at step 3"):
+        train_policy(*args, 3, 0, ())

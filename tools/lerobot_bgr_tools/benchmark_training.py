@@ -61,13 +61,24 @@ def train_policy(
     """``lerobot-train`` one policy on ``data`` into ``out``; its log is ``out`` + ``.log``. ``num_workers``
     (DataLoader workers) defaults to one where there is a spare core.
 
-    A finished run (its last checkpoint at ``steps``, or one that keeps no training state) is reused. With
+    A finished run (its last checkpoint at ``steps``, or one that keeps no training state) is reused; a run
+    trained past ``steps`` (e.g. ``strong`` after ``strong_40k`` continued it) stands in only with its checkpoint
+    at exactly ``steps``, never with a longer-trained model. With
     ``save_freq`` the run checkpoints every ``save_freq`` steps, and a run that was stopped after one of them
     resumes from it with LeRobot's ``--resume`` (the optimizer, scheduler and RNG states come back; asking for
     more ``steps`` than a finished run had continues it). A run that died before its first checkpoint starts
     again from scratch."""
     ckpt = pretrained_dir(out)
     done = trained_step(out)
+    if ckpt.is_dir() and done is not None and done > steps:
+        exact = out / "checkpoints" / f"{steps:06d}" / "pretrained_model"
+        if not exact.is_dir():
+            raise SystemExit(
+                f"{out} was trained to step {done}, past the {steps} asked, and keeps no checkpoint at step {steps}: "
+                "run the preset that trained it, or give another --output"
+            )
+        log_line(f"using {exact} (step {steps} of a run trained on to step {done})")
+        return exact
     if ckpt.is_dir() and (done is None or done >= steps):
         log_line(f"reusing {ckpt}" + (f" (step {done})" if done is not None else ""))
         return ckpt
