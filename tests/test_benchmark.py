@@ -239,7 +239,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
     from dataclasses import replace
 
     import lerobot_bgr_tools.collect
-    from lerobot_bgr_tools import benchmark, benchmark_training
+    from lerobot_bgr_tools import benchmark, benchmark_jobs, benchmark_training
     from lerobot_bgr_tools.benchmark_presets import PRESETS
 
     preset = replace(
@@ -263,7 +263,7 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
 
     monkeypatch.setattr(lerobot_bgr_tools.collect, "collect", lambda request: None)
     monkeypatch.setattr(benchmark_training, "train_policy", fake_train)
-    monkeypatch.setattr(benchmark, "run_jobs", fake_run_jobs)
+    monkeypatch.setattr(benchmark_jobs, "run_jobs", fake_run_jobs)
     with pytest.raises(Evaluating):
         benchmark.benchmark(preset, tmp_path)
     assert trained == [("diffusion", steps), ("bgr_value", preset.value_steps)]
@@ -385,7 +385,7 @@ def test_the_report_pairs_methods_pooled_and_per_model_seed_with_the_sign_test()
 
 
 def test_shards_split_whole_evaluation_batches():
-    from lerobot_bgr_tools.benchmark import parse_shard, shard_seeds
+    from lerobot_bgr_tools.benchmark_jobs import parse_shard, shard_seeds
 
     seeds = list(range(10))
     assert shard_seeds(seeds, 3, (0, 2)) == [0, 1, 2, 6, 7, 8] and shard_seeds(seeds, 3, (1, 2)) == [3, 4, 5, 9]

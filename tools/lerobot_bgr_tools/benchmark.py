@@ -12,10 +12,10 @@ import argparse
 import json
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
-from lerobot_bgr_tools.benchmark_jobs import EvalJob, run_jobs
+from lerobot_bgr_tools.benchmark_jobs import EvalJob, JobRunner, parse_shard, shard_seeds
 from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS, Preset
 from lerobot_bgr_tools.benchmark_training import collect_demos, log_line, train_models
 
@@ -240,39 +240,6 @@ def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
     if unknown:
         raise SystemExit(f"--tasks: {', '.join(unknown)} not in this preset (it has: {', '.join(preset.tasks)})")
     return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})
-
-
-@dataclass(frozen=True)
-class JobRunner:
-    """Where the evaluation jobs run: ``workers`` local processes, or Ray (``executor="ray"``, ``address``)."""
-
-    workers: int = 1
-    executor: str = "local"
-    address: str | None = None
-
-    def __call__(self, jobs: list) -> dict:
-        return run_jobs(jobs, self.workers, self.executor, self.address)
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` -> ``(I, N)`` with ``0 <= I < N``, or an error naming the flag."""
-    try:
-        i, n = (int(x) for x in text.split("/"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--shard takes I/N (e.g. 0/2), got {text!r}") from None
-    if not 0 <= i < n:
-        raise argparse.ArgumentTypeError(f"--shard I/N needs 0 <= I < N, got {text!r}")
-    return i, n
-
-
-def shard_seeds(seeds: list[int], batch_size: int, shard: tuple[int, int] | None) -> list[int]:
-    """Shard ``I/N``'s start states: every N-th evaluation batch from batch I (all of them without a shard), so a
-    sharded episode runs in the same batch, with the same neighbours, as in one run."""
-    if shard is None:
-        return list(seeds)
-    i, n = shard
-    batches = [seeds[b : b + batch_size] for b in range(0, len(seeds), batch_size)]
-    return [s for batch in batches[i::n] for s in batch]
 
 
 def run(args: argparse.Namespace) -> dict:

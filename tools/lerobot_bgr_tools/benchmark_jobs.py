@@ -4,6 +4,7 @@ spawned processes (the default), or a Ray cluster (``--executor ray``, the ``ray
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
 from dataclasses import dataclass, field
@@ -183,3 +184,36 @@ def run_jobs(
                 except queue_mod.Empty:
                     break
     return results
+
+
+@dataclass(frozen=True)
+class JobRunner:
+    """Where the evaluation jobs run: ``workers`` local processes, or Ray (``executor="ray"``, ``address``)."""
+
+    workers: int = 1
+    executor: str = "local"
+    address: str | None = None
+
+    def __call__(self, jobs: list) -> dict:
+        return run_jobs(jobs, self.workers, self.executor, self.address)
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"I/N"`` -> ``(I, N)`` with ``0 <= I < N``, or an error naming the flag."""
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard takes I/N (e.g. 0/2), got {text!r}") from None
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"--shard I/N needs 0 <= I < N, got {text!r}")
+    return i, n
+
+
+def shard_seeds(seeds: list[int], batch_size: int, shard: tuple[int, int] | None) -> list[int]:
+    """Shard ``I/N``'s start states: every N-th evaluation batch from batch I (all of them without a shard), so a
+    sharded episode runs in the same batch, with the same neighbours, as in one run."""
+    if shard is None:
+        return list(seeds)
+    i, n = shard
+    batches = [seeds[b : b + batch_size] for b in range(0, len(seeds), batch_size)]
+    return [s for batch in batches[i::n] for s in batch]
