@@ -29,9 +29,8 @@ from torch import Tensor
 
 from lerobot_bgr.action_space import ActionSpace
 from lerobot_bgr.algorithm import BGRController
-from lerobot_bgr.monitor import JUDGE_RULES, judge_mask
-from lerobot_bgr.rules import check_rule
-from lerobot_bgr.skew import SkewOptions, remember_mask, strategy_points
+from lerobot_bgr.rules import AVOID_RULES, JUDGE_RULES, check_rule
+from lerobot_bgr.skew import SkewOptions, strategy_points
 from lerobot_bgr.telemetry import StepRecord
 
 SampleFn = Callable[[Tensor, Tensor], Tensor]  # (env_ids [n], counts [n]) -> raw chunks [sum(counts), H, A]
@@ -100,7 +99,10 @@ class BGRStepLoop:
         skew = skew or SkewOptions()
         has_gripper = space.gripper is not None
         skew.validate(has_gripper=has_gripper, obstruction_lag=obstruction_lag)
-        check_rule(JUDGE_RULES, judge, "--policy.judge", has_gripper=has_gripper, obstruction_lag=obstruction_lag)
+        # the two rules, checked once here and applied every step
+        self._judge = check_rule(JUDGE_RULES, judge, "--policy.judge", has_gripper=has_gripper,
+                                 obstruction_lag=obstruction_lag)  # fmt: skip
+        self._avoid = AVOID_RULES[skew.avoid]
         rec = controller.recovery
         rec_space = getattr(rec, "space", None)
         if rec_space is not None and rec_space.kind != space.kind:
@@ -181,8 +183,8 @@ class BGRStepLoop:
 
         # Lines 6-10: judge the step; on a trigger drop the queue and start the recovery.
         grasped, lag = self.attempt_grasped.clone(), self.attempt_lag.clone()
-        remember = remember_mask(self.skew.avoid, grasped, lag, self.obstruction_lag)
-        judge = judge_mask(self.judge, grasped, lag, self.obstruction_lag)
+        remember = self._avoid.mask(grasped, lag, self.obstruction_lag)
+        judge = self._judge.mask(grasped, lag, self.obstruction_lag)
         triggered = ctrl.observe(
             value_probs, observed / self.skew_scale, state, self.last_action, remember=remember, judge=judge
         )
