@@ -571,7 +571,7 @@ def test_a_saved_open_loop_recovery_comes_back_as_the_retract_plan(ckpts, tmp_pa
     policy, _, _ = make_bgr(*ckpts, mode="bgr_no_skew", recovery={"mode": "open_loop"})
     policy.save_pretrained(tmp_path / "saved")
     loaded = BGRPolicy.from_pretrained(tmp_path / "saved")
-    assert loaded.config.recovery.mode == "open_loop" and loaded.config.config_version == 2
+    assert loaded.config.recovery.mode == "open_loop" and loaded.config.config_version == 3
     assert isinstance(loaded.make_controller(1).recovery, RetractRecovery)
 
 
@@ -586,8 +586,11 @@ def test_inputs_the_robot_does_not_give_are_named_before_the_first_step(ckpts):
     batch = pre({k: v for k, v in preprocess_observation({k: v[None] for k, v in obs.items()}).items()})
     assert OBS_ENV_STATE in policy.base.config.input_features  # the point base reads the goals' positions
     del batch[OBS_ENV_STATE]
-    with pytest.raises(ValueError, match=r"read \['observation.environment_state'\], which the robot or env does "
-                                         r"not give \(observation.environment_state is a simulator's privileged"):
+    with pytest.raises(
+        ValueError,
+        match=r"read \['observation.environment_state'\], which the robot or env does "
+        r"not give \(observation.environment_state is a simulator's privileged",
+    ):
         policy.select_action(batch)
     assert policy.telemetry == []  # nothing ran
 
@@ -628,3 +631,40 @@ def test_a_config_saved_before_the_core_owned_its_options_still_loads():
     assert (cfg.skew.min_distance, cfg.skew.avoid, cfg.recovery.local_retries) == (0.05, "before_grasp", 1)
     opts = cfg.monitor_options()
     assert (opts.k, opts.stride, opts.judge, cfg.config_version) == (10, 2, "before_grasp", 2)
+    # version 2 had a diffusion base with no "type" key: it reads as that diffusion base
+    assert cfg.base.type == "diffusion" and cfg.base.horizon == 64
+
+
+def test_the_base_is_chosen_by_type_and_saved_with_it(tmp_path):
+    """``--policy.base.type`` picks any type with a sampler adapter (default diffusion, also without the flag when
+    a base field is set); a saved config (version 3) records it; a type bgr cannot wrap is refused when the policy
+    is built, naming what a base must provide."""
+    import draccus
+
+    from lerobot_policy_bgr.bgr.configuration_bgr import CONFIG_VERSION, BGRConfig
+
+    def parse(*args):
+        return draccus.parse(BGRConfig, args=list(args))
+
+    assert parse().base.type == "diffusion" and parse().base.pretrained_backbone_weights is None
+    assert parse("--base.horizon=8").base.type == "diffusion"
+    chosen = parse("--base.type=multi_task_dit", "--base.objective=flow_matching", "--base.hidden_dim=64")
+    assert (chosen.base.type, chosen.base.objective, chosen.base.hidden_dim) == ("multi_task_dit", "flow_matching", 64)
+    chosen._save_pretrained(tmp_path)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["base"]["type"] == "multi_task_dit" and saved["config_version"] == CONFIG_VERSION == 3
+    again = BGRConfig.from_pretrained(tmp_path)
+    assert again.base.type == "multi_task_dit" and again.base.objective == "flow_matching"
+    with pytest.raises(SystemExit):  # the CLI offers the wrappable types only: "invalid choice: 'act'"
+        parse("--base.type=act")
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    with pytest.raises(ValueError, match="cannot wrap a 'act' base: it needs a policy that samples action chunks"):
+        BGRConfig(device="cpu", base=ACTConfig(device="cpu")).validate()
+    with pytest.raises(ValueError, match="base_noise_scheduler_type applies to a denoising base; this multi_task_dit"):
+        parse(
+            "--base.type=multi_task_dit", "--base.objective=flow_matching", "--base_noise_scheduler_type=DDIM"
+        ).validate()
+    steps = parse("--base.type=multi_task_dit", "--base.objective=flow_matching", "--base_num_inference_steps=7")
+    steps.resolve_sub_configs()
+    assert steps.base.num_integration_steps == 7  # a flow base counts integration steps

@@ -53,5 +53,6 @@ def test_bgr_without_trained_sub_policies_refuses_to_act(tmp_path):
         policy.select_action(batch)
     policy.save_pretrained(tmp_path / "bgr")
     saved = json.loads((tmp_path / "bgr" / "config.json").read_text())
-    assert saved["config_version"] == 2 and saved["action_space"]["type"] == "absolute_ee"
+    assert saved["config_version"] == 3 and saved["action_space"]["type"] == "absolute_ee"
+    assert saved["base"]["type"] == "diffusion"
     assert not policy_cls.from_pretrained(tmp_path / "bgr").ready

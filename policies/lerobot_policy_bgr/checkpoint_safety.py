@@ -339,5 +339,3 @@ def check_any_checkpoint(path: str, revision: str | None = None) -> str:
     else:
         check_checkpoint(local, f"{kind or 'untyped'} checkpoint")
     return str(kind)
-
-

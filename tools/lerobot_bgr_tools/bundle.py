@@ -1,4 +1,5 @@
-"""``lerobot-bgr bundle``: two trained checkpoints (a diffusion base and a bgr_value head) -> one bgr checkpoint.
+"""``lerobot-bgr bundle``: two trained checkpoints (a base bgr can wrap: diffusion or multi_task_dit; and a
+bgr_value head) -> one bgr checkpoint.
 
 The bundle holds both sub-policies with their processors, the action space and any other bgr setting (e.g. the
 ``progress_ratio`` that ``lerobot-bgr calibrate`` printed), so that ``lerobot-eval --policy.path=<bundle>``,
@@ -14,7 +15,9 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--base", required=True, help="diffusion checkpoint (a pretrained_model dir or hub id)")
+    parser.add_argument(
+        "--base", required=True, help="base checkpoint: diffusion or multi_task_dit (a pretrained_model dir or hub id)"
+    )
     parser.add_argument("--value", required=True, help="bgr_value checkpoint (a pretrained_model dir or hub id)")
     parser.add_argument("--out", type=Path, required=True, help="the bgr checkpoint directory to write")
     parser.add_argument("--action-space", default="absolute_ee", help="absolute_ee | delta_ee | joint_position")

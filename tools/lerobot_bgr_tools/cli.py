@@ -40,7 +40,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "bundle": (
         "lerobot_bgr_tools.bundle",
-        "Bundle a trained diffusion base and bgr_value head into one bgr checkpoint (to evaluate, share or push)",
+        "Bundle a trained base (diffusion, multi_task_dit) and a bgr_value head into one bgr checkpoint",
     ),
     "check": (
         "lerobot_bgr_tools.check",

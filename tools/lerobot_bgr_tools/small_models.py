@@ -39,6 +39,35 @@ def tiny_diffusion_config() -> DiffusionConfig:
     )
 
 
+def tiny_multi_task_dit_config(clip: str, objective: str = "diffusion"):
+    """A ``multi_task_dit`` base small enough to train in seconds on CPU, over the CLIP named ``clip`` (a tiny
+    random one from :mod:`lerobot_bgr_tools.offline_clip`): DDIM-10 for ``objective="diffusion"``, 10 Euler steps
+    for ``"flow_matching"``. Needs ``transformers`` (the ``multi-task-dit`` extra)."""
+    from lerobot.policies.multi_task_dit.configuration_multi_task_dit import MultiTaskDiTConfig
+
+    return MultiTaskDiTConfig(
+        device="cpu",
+        horizon=16,
+        n_action_steps=8,
+        n_obs_steps=2,
+        objective=objective,
+        noise_scheduler_type="DDIM",
+        num_inference_steps=10,
+        num_integration_steps=10,
+        hidden_dim=32,
+        num_layers=2,
+        num_heads=2,
+        timestep_embed_dim=32,
+        dropout=0.0,
+        vision_encoder_name=clip,
+        text_encoder_name=clip,
+        tokenizer_max_length=16,
+        image_crop_shape=None,
+        normalization_mapping=NORM,
+        optimizer_lr=1e-3,
+    )
+
+
 def state_value_config() -> BGRValueConfig:
     """A state-only value head (an MLP over observation.state and environment_state)."""
     return BGRValueConfig(device="cpu", value_inputs="state", hidden_dims=(128, 128), dropout=0.0)

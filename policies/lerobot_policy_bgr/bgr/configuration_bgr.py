@@ -8,34 +8,33 @@ from pathlib import Path
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
-from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
 from lerobot_bgr.algorithm import MODES
 from lerobot_bgr.monitor import MonitorOptions
 from lerobot_bgr.progress import DEFAULT_NUM_BINS
 from lerobot_bgr.recovery_options import RecoveryOptions
 from lerobot_bgr.skew import SkewOptions
+from lerobot_policy_bgr.bgr.base_config import BasePolicyConfig, default_base
 from lerobot_policy_bgr.bgr.geometry import ActionSpaceConfig
+from lerobot_policy_bgr.bgr.samplers import SAMPLERS, sampler_class_for
 from lerobot_policy_bgr.bgr_value.configuration_bgr_value import BGRValueConfig
 from lerobot_policy_bgr.checkpoint_safety import is_local
 
-CONFIG_VERSION = 2  # 1 (flat geometry fields) was never released and is not read
+# 3: the base is any supported type, saved with its "type"; 2 (a diffusion base, no "type") reads as before;
+# 1 (flat geometry fields) was never released and is not read
+CONFIG_VERSION = 3
+READ_VERSIONS = (2, 3)
 
 
-def _default_base() -> DiffusionConfig:
-    # No pretrained ResNet weights (they cannot always be downloaded); GroupNorm then, as LeRobot requires.
-    return DiffusionConfig(pretrained_backbone_weights=None, use_group_norm=True, device="cpu")
-
-
-def _load_sub_config(path: str, expected: str, role: str) -> PreTrainedConfig:
+def _load_sub_config(path: str, expected: tuple[str, ...], role: str) -> PreTrainedConfig:
     p = Path(path)
     if p.exists() and not (p / "config.json").is_file():
         raise FileNotFoundError(f"{role} checkpoint {p} has no config.json")
     if not p.exists() and is_local(path):
         raise FileNotFoundError(f"{role} checkpoint {p} does not exist (--policy.{role}_policy_path)")
     cfg = PreTrainedConfig.from_pretrained(path)
-    if cfg.type != expected:
-        raise ValueError(f"{role} checkpoint {path} is a {cfg.type!r} policy; bgr needs a {expected!r} one")
+    if cfg.type not in expected:
+        raise ValueError(f"{role} checkpoint {path} is a {cfg.type!r} policy; bgr needs one of {list(expected)}")
     return cfg
 
 
@@ -51,7 +50,9 @@ class BGRConfig(PreTrainedConfig):
 
     Sub-policies: ``base_policy_path`` / ``value_policy_path`` load trained checkpoints (local folder or hub
     id); without them ``base`` / ``value`` configure fresh sub-policies that ``lerobot-train
-    --policy.type=bgr`` trains together. A saved bgr checkpoint holds both in subfolders.
+    --policy.type=bgr`` trains together. A saved bgr checkpoint holds both in subfolders. The base is any LeRobot
+    type with a sampler adapter (``lerobot_policy_bgr.bgr.samplers``: ``diffusion``, ``multi_task_dit``), chosen
+    by ``--policy.base.type`` (default ``diffusion``) or by the loaded checkpoint.
 
     Modes (one code path for the paper's comparison): ``base`` (no monitoring), ``interval`` (recover every
     ``interval_steps``), ``bgr_no_skew``, ``bgr``.
@@ -67,10 +68,12 @@ class BGRConfig(PreTrainedConfig):
 
     base_policy_path: str | None = None
     value_policy_path: str | None = None
-    base: DiffusionConfig = field(default_factory=_default_base)
+    # the base policy's config, any type with a sampler adapter (--policy.base.type; default diffusion)
+    base: BasePolicyConfig = field(default_factory=default_base)
     value: BGRValueConfig = field(default_factory=lambda: BGRValueConfig(device="cpu"))
     freeze_base: bool | None = None  # None: frozen iff loaded from base_policy_path
-    # Inference-time overrides of a loaded base (DDIM with few steps is ~10x cheaper than DDPM-100 on CPU)
+    # Inference-time overrides of a loaded base (DDIM with few steps is ~10x cheaper than DDPM-100 on CPU); the
+    # steps are the base's sampler steps: denoising steps, or integration steps of a flow-matching base
     base_noise_scheduler_type: str | None = None
     base_num_inference_steps: int | None = None
 
@@ -154,26 +157,30 @@ class BGRConfig(PreTrainedConfig):
         if getattr(self, "_resolved", False):
             return
         if self.base_policy_path:
-            self.base = _load_sub_config(self.base_policy_path, "diffusion", "base")
+            self.base = _load_sub_config(self.base_policy_path, tuple(SAMPLERS), "base")
         if self.value_policy_path:
-            self.value = _load_sub_config(self.value_policy_path, "bgr_value", "value")
+            self.value = _load_sub_config(self.value_policy_path, ("bgr_value",), "value")
+        adapter = sampler_class_for(self.base.type)
+        adapter.check_overrides(self.base, self.base_noise_scheduler_type)
         if self.base_noise_scheduler_type is not None:
             self.base.noise_scheduler_type = self.base_noise_scheduler_type
         if self.base_num_inference_steps is not None:
-            self.base.num_inference_steps = self.base_num_inference_steps
+            setattr(self.base, adapter.steps_field(self.base), self.base_num_inference_steps)
         for sub in (self.base, self.value):
             sub.device = self.device
         self._resolved = True
-        if self.base.pretrained_backbone_weights and not self.base_policy_path:
+        weights = getattr(self.base, "pretrained_backbone_weights", None)
+        if weights and not self.base_policy_path:
             logging.getLogger(__name__).warning(
-                "bgr base config asks for pretrained backbone weights %s; they must be downloadable",
-                self.base.pretrained_backbone_weights,
+                "bgr base config asks for pretrained backbone weights %s; they must be downloadable", weights
             )
 
     def validate(self) -> None:
         """Every check that needs no model: raised when the policy is built, each with its own message."""
-        if self.config_version != CONFIG_VERSION:
-            raise ValueError(f"bgr config_version {self.config_version} is not supported (this is {CONFIG_VERSION})")
+        if self.config_version not in READ_VERSIONS:
+            raise ValueError(
+                f"bgr config_version {self.config_version} is not supported (this reads {list(READ_VERSIONS)})"
+            )
         if self.mode not in MODES:
             raise ValueError(f"--policy.mode must be one of {MODES}, got {self.mode!r}")
         if self.telemetry_max_records < 1:
@@ -197,10 +204,10 @@ class BGRConfig(PreTrainedConfig):
                 f"{self.action_space.type} actions need --policy.recovery.mode=closed_loop"
             )
         self.resolve_sub_configs()
-        if steps is not None and steps > self.base.num_train_timesteps:
+        most = sampler_class_for(self.base.type).max_steps_of(self.base)
+        if steps is not None and most is not None and steps > most:
             raise ValueError(
-                f"--policy.candidate_num_inference_steps={steps} exceeds the base's {self.base.num_train_timesteps} "
-                "training timesteps"
+                f"--policy.candidate_num_inference_steps={steps} exceeds the base's {most} training timesteps"
             )
         if self.value.num_bins != self.num_bins:
             raise ValueError(f"the value head has {self.value.num_bins} bins, the bgr config expects {self.num_bins}")

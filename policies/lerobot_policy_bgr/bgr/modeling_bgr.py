@@ -14,7 +14,7 @@ from lerobot_bgr.algorithm import BGRController
 from lerobot_bgr.monitor import ProgressMonitor, judge_mask
 from lerobot_bgr.step_loop import BGRStepLoop
 from lerobot_bgr.telemetry import StepRecord
-from lerobot_policy_bgr.bgr.configuration_bgr import BGRConfig
+from lerobot_policy_bgr.bgr.configuration_bgr import CONFIG_VERSION, BGRConfig
 from lerobot_policy_bgr.bgr.geometry import check_ranges
 from lerobot_policy_bgr.bgr.rollout_state import RolloutState, TelemetryFile, check_inputs
 from lerobot_policy_bgr.bgr.samplers import sampler_for
@@ -267,7 +267,8 @@ class BGRPolicy(PreTrainedPolicy):
 
     def _base_inputs(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         normed = self.base_sub.preprocessor(dict(batch))
-        return {k: normed[k] for k in self.base.config.input_features}
+        keys = [*self.sampler.history_keys, *(k for k in self.sampler.context_keys if k in normed)]
+        return {k: normed[k] for k in keys}
 
     def sample_chunks(self, env_ids: Tensor, counts: Tensor, noise: Tensor | None = None) -> Tensor:
         """``counts[i]`` raw action chunks for each listed env in ONE diffusion call: ``[sum(counts), T, A]``.
@@ -299,7 +300,7 @@ class BGRPolicy(PreTrainedPolicy):
             self._state = RolloutState(self.make_step_loop(num_envs), self.base.config.n_obs_steps)
         st, cfg = self._state, self.config
         self._check_finite(batch)
-        st.push_history(self._base_inputs(batch))
+        st.push_history(self._base_inputs(batch), self.sampler.context_keys)
         state = batch[cfg.action_space.state_key].cpu().float()
         out = st.loop.step(state, lambda due: self._values_due(batch, due), self.sample_chunks)
         probs = st.loop.last_value_probs
@@ -358,7 +359,9 @@ class BGRPolicy(PreTrainedPolicy):
         """config.json + ``base/`` and ``value/`` sub-checkpoints with their processors; no pickles."""
         from lerobot_policy_bgr.bgr.processor_bgr import make_bgr_pre_post_processors
 
-        cfg = dataclasses.replace(self.config, base_policy_path=None, value_policy_path=None)
+        cfg = dataclasses.replace(
+            self.config, base_policy_path=None, value_policy_path=None, config_version=CONFIG_VERSION
+        )
         cfg.base, cfg.value = self.base.config, self.value.config
         cfg._save_pretrained(save_directory)
         self.base_sub.save(save_directory / "base")

@@ -34,10 +34,14 @@ class RolloutState:
     def controller(self) -> BGRController:
         return self.loop.controller
 
-    def push_history(self, obs: dict[str, Tensor]) -> None:
-        """Append this step's (normalised) base inputs; envs the loop flags fresh get the obs copied n_obs times."""
+    def push_history(self, obs: dict[str, Tensor], context_keys: tuple[str, ...] = ()) -> None:
+        """Append this step's (normalised) base inputs; envs the loop flags fresh get the obs copied n_obs times.
+        ``context_keys`` (e.g. a task's tokens) are not stacked over time: each holds its latest value."""
         fresh = self.loop.fresh.to(next(iter(obs.values())).device) if obs else None
         for key, x in obs.items():
+            if key in context_keys:
+                self.history[key] = x
+                continue
             if key not in self.history:
                 self.history[key] = x.unsqueeze(1).repeat(1, self.n_obs, *([1] * (x.ndim - 1)))
                 continue

@@ -4,7 +4,7 @@ BGR samples N chunks for an env that has failed before (Algorithm 1, line 3). Al
 history, so the base's observation encoding — for a camera policy a ResNet pass per camera and history frame,
 usually the dearer half of a sample — is the same for each of them. Only the initial noise and the denoising loop
 differ. :func:`generate_chunks` therefore encodes once per env through the base's
-:class:`~lerobot_policy_bgr.bgr.samplers.ChunkSampler` and draws the env's N rows from that encoding; with the same
+:class:`~lerobot_policy_bgr.bgr.sampler_base.ChunkSampler` and draws the env's N rows from that encoding; with the same
 noise the chunks equal those of repeating the observation N times (eval mode has no random crop or dropout;
 ``tests/test_sampling.py``).
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from lerobot_policy_bgr.bgr.samplers import ChunkSampler
+from lerobot_policy_bgr.bgr.sampler_base import ChunkSampler
 
 
 def generate_chunks(

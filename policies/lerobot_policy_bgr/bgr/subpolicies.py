@@ -6,8 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-from lerobot.policies.factory import make_pre_post_processors
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import NormalizerProcessorStep, PolicyProcessorPipeline, UnnormalizerProcessorStep
 from lerobot.utils.constants import ACTION
@@ -98,10 +97,11 @@ def build_sub_policy(config, policy_cls, input_features, output_features, datase
 
 def make_sub_policies(config, dataset_stats=None, dataset_meta=None) -> tuple[SubPolicy, SubPolicy]:
     feats_in, feats_out = config.input_features or {}, config.output_features or {}
+    base_cls = get_policy_class(config.base.type)  # a type with a sampler adapter (BGRConfig.validate checked)
     if config.base_policy_path:
-        base = load_sub_policy(config.base_policy_path, config.base, DiffusionPolicy, "base", config.device)
+        base = load_sub_policy(config.base_policy_path, config.base, base_cls, "base", config.device)
     else:
-        base = build_sub_policy(config.base, DiffusionPolicy, feats_in, feats_out, dataset_stats, None)
+        base = build_sub_policy(config.base, base_cls, feats_in, feats_out, dataset_stats, None)
     if config.value_policy_path:
         value = load_sub_policy(config.value_policy_path, config.value, BGRValuePolicy, "value", config.device)
         if dataset_meta is not None:  # trained on (again) here: progress targets come from this dataset
