@@ -18,6 +18,10 @@ DESCRIPTION = (
 # subcommand -> (module with add_arguments/run, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("lerobot_bgr.demo", "Algorithm 1 on a synthetic point world: four methods on matched seeds, with plots"),
+    "showcase": (
+        "lerobot_bgr_tools.showcase",
+        "The committed checkpoints on CaddyGrasp: base / bgr_no_skew / bgr on 8 matched start states, with a figure",
+    ),
     "collect": (
         "lerobot_bgr_tools.collect",
         "Record scripted-expert demos into a LeRobotDataset v3 (parallel workers, resumable)",
