@@ -24,6 +24,7 @@ from torch import Tensor
 
 from lerobot_bgr.monitor import ProgressMonitor
 from lerobot_bgr.progress import upper_bound_unchecked, validate_distribution
+from lerobot_bgr.rules import DEFAULT_FALSE_TRIGGER_RATE  # noqa: F401  (re-exported: the calibration's default alpha)
 
 
 def min_progress_ratio(

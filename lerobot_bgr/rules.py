@@ -20,6 +20,11 @@ if TYPE_CHECKING:
 
 MaskFn = Callable[["Tensor", "Tensor", "float | None"], "Tensor | None"]  # (grasped, lag, obstruction_lag) -> mask
 
+# alpha: the false-trigger rate a calibration states by default -- the chance that the monitor cuts a new
+# successful attempt of the base. `calibrate`, `bundle --calibration` and every benchmark preset but the
+# pre-registered strong ones use it (docs/deployment.md, "Will BGR hurt my policy?"); torch-free, for the CLI
+DEFAULT_FALSE_TRIGGER_RATE = 0.1
+
 
 @dataclass(frozen=True)
 class Rule:

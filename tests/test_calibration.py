@@ -298,8 +298,15 @@ def test_calibrate_refuses_a_confidence_without_a_rate(tmp_path):
     from lerobot_bgr_tools.cli import main
 
     argv = ["calibrate", "--base", "b", "--value", "v", "--env", "bgr_point", "--out", str(tmp_path / "c.json")]
-    with pytest.raises(SystemExit, match="--confidence qualifies --target-false-trigger-rate"):
-        main([*argv, "--confidence", "0.9"])
+    with pytest.raises(SystemExit, match="--confidence qualifies --target-false-trigger-rate: not with the quantile"):
+        main([*argv, "--target-false-trigger-rate", "none", "--confidence", "0.9"])
+    for bad in ("0", "1.5", "often"):
+        with pytest.raises(SystemExit):
+            main([*argv, "--target-false-trigger-rate", bad])
+    from lerobot_bgr_tools.cli import build_parser
+
+    args = build_parser("calibrate").parse_args(argv)
+    assert args.target_false_trigger_rate == 0.1  # alpha by default: a stated rate, or a refusal that says why
 
 
 @pytest.mark.parametrize("flag", [["--episodes", "32"], ["--seed", "7"], ["--horizon", "100"]])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from lerobot_bgr.rules import DEFAULT_FALSE_TRIGGER_RATE
 from lerobot_bgr_envs.tasks import TASKS  # the task registry: env config, geometry, horizon per env type
 
 METHODS = ("base", "interval", "bgr_no_skew", "bgr")
@@ -37,9 +38,11 @@ class Preset:
     # the split-conformal rule's target false-trigger rate on those rollouts (lerobot_bgr.calibration:
     # conformal_progress_ratio); where it cannot be certified (too few successes, or too many that lose progress
     # with confidence) the quantile-0 rule sets the ratio and the record says why. None: the quantile-0 rule only.
-    # 0.2: on the kept `quick` SimObjectLift models it cut 11 of 64 good first attempts where ratio 1 cut 30
-    # (docs/results.md, "A calibrated monitor")
-    calibration_target_rate: float | None = 0.2
+    # alpha, DEFAULT_FALSE_TRIGGER_RATE (0.1) as calibrate's. Results made before it was the default used 0.2 (their
+    # provenance records the preset's fields); the strong presets keep 0.2, as their evaluation plan was registered
+    # with it (benchmarks/results/strong/plan.md). 0.2 on the kept `quick` SimObjectLift models cut 11 of 64 good
+    # first attempts where ratio 1 cut 30 (docs/results.md, "A calibrated monitor")
+    calibration_target_rate: float | None = DEFAULT_FALSE_TRIGGER_RATE
     # lerobot-train --save_freq (None: only at the end); a killed benchmark resumes training from the last one
     save_freq: int | None = None
     # base rollouts on held-out train and test start states that measure the base-quality gate before any BGR
@@ -162,6 +165,7 @@ _STRONG = replace(
     calibration_episodes=64,
     gate_episodes=64,
     save_freq=2000,
+    calibration_target_rate=0.2,  # pre-registered (benchmarks/results/strong/plan.md)
 )
 
 PRESETS = {

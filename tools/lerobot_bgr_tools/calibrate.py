@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 from types import SimpleNamespace
 
-from lerobot_bgr.rules import JUDGE_RULES
+from lerobot_bgr.rules import DEFAULT_FALSE_TRIGGER_RATE, JUDGE_RULES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,14 +36,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon", type=int, default=None, help="policy steps per rollout (default: the task's)")
     parser.add_argument("--k", type=int, default=None, help="monitor look-back (default: the task's bgr setting)")
     parser.add_argument("--n-std", type=float, default=None, help="monitor upper bound width (default: 2, the paper's)")
-    parser.add_argument("--quantile", type=float, default=0.0, help="fraction of slow successes allowed to be cut")
-    parser.add_argument("--margin", type=float, default=0.9, help="factor below the spared rollouts' minimum")
+    parser.add_argument(
+        "--quantile", type=float, default=0.0,
+        help="with --target-false-trigger-rate none: fraction of slow successes allowed to be cut",
+    )  # fmt: skip
+    parser.add_argument(
+        "--margin", type=float, default=0.9,
+        help="with --target-false-trigger-rate none: factor below the spared rollouts' minimum",
+    )  # fmt: skip
     parser.add_argument(
         "--target-false-trigger-rate",
-        type=float,
-        default=None,
-        help="instead: the split-conformal ratio under which a new successful attempt is cut with chance <= this "
-        "(needs >= 1/rate - 1 successful rollouts; --quantile is then unused)",
+        type=_false_trigger_rate,
+        default=DEFAULT_FALSE_TRIGGER_RATE,
+        help=f"alpha: the split-conformal ratio under which a new successful attempt is cut with chance <= this "
+        f"(default {DEFAULT_FALSE_TRIGGER_RATE}; needs >= 1/alpha - 1 successful rollouts, else the calibration is "
+        f"refused and says why); 'none': the quantile rule of --quantile / --margin instead, which states no rate",
     )
     parser.add_argument(
         "--confidence",
@@ -91,7 +98,15 @@ def _rate(monitor: dict) -> float:
 
 
 def calibration_record(
-    outcomes, traces, monitor: dict, *, quantile=0.0, margin=0.9, target_rate=None, judged=None, judge="always",
+    outcomes,
+    traces,
+    monitor: dict,
+    *,
+    quantile=0.0,
+    margin=0.9,
+    target_rate=None,
+    judged=None,
+    judge="always",
     confidence=None,
 ) -> dict:
     """What the results keep: the ratio, what it came from, or why the paper's 1 stays.
@@ -132,11 +147,24 @@ def calibration_record(
         return record | refused
 
 
+def _false_trigger_rate(text: str) -> float | None:
+    """``--target-false-trigger-rate``: a rate in (0, 1), or ``none`` for the quantile rule."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a rate in (0, 1) or 'none', got {text!r}") from None
+    if not 0 < rate < 1:
+        raise argparse.ArgumentTypeError(f"expected a rate in (0, 1) or 'none', got {text!r}")
+    return rate
+
+
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr calibrate``: the parsed flags passed to :func:`calibrate` (or, with ``--rollouts``,
     :func:`calibrate_from_rollouts`)."""
     if args.confidence is not None and args.target_false_trigger_rate is None:
-        raise SystemExit("--confidence qualifies --target-false-trigger-rate: give the rate too")
+        raise SystemExit("--confidence qualifies --target-false-trigger-rate: not with the quantile rule ('none')")
     if args.rollouts is not None:
         given = [f for f, v in (("--episodes", args.episodes), ("--seed", args.seed), ("--horizon", args.horizon))
                  if v is not None]  # fmt: skip
@@ -187,7 +215,7 @@ def calibrate(
     quantile: float = 0.0,
     margin: float = 0.9,
     batch_size: int = 8,
-    target_false_trigger_rate: float | None = None,
+    target_false_trigger_rate: float | None = DEFAULT_FALSE_TRIGGER_RATE,
     confidence: float | None = None,
     judge: str = "always",
     obstruction_lag: float | None = None,
@@ -274,7 +302,7 @@ def calibrate_from_rollouts(
     n_std: float | None = None,
     quantile: float = 0.0,
     margin: float = 0.9,
-    target_false_trigger_rate: float | None = None,
+    target_false_trigger_rate: float | None = DEFAULT_FALSE_TRIGGER_RATE,
     confidence: float | None = None,
     judge: str = "always",
     obstruction_lag: float | None = None,
