@@ -295,7 +295,7 @@ def test_bundle_two_checkpoints_into_one_bgr_checkpoint(ckpts, tmp_path):
 
 def test_bad_input_is_refused_when_the_policy_is_built(ckpts, tmp_path):
     base, value = ckpts
-    with pytest.raises(ValueError, match="'bgr_value' policy; bgr needs a 'diffusion'"):
+    with pytest.raises(ValueError, match=r"'bgr_value' policy; bgr needs one of \['diffusion', 'multi_task_dit'\]"):
         make_bgr(value, value)
     broken = tmp_path / "broken"
     broken.mkdir()
@@ -364,7 +364,7 @@ BAD_FLAGS = {  # flag -> the message lerobot-eval must show (draccus used to hid
     "--policy.action_space.grasp_threshold=0": "--policy.action_space.grasp_threshold must be > 0",
     "--policy.judge=sometimes": "--policy.judge must be one of always, before_grasp, before_grasp_or_obstructed",
     "--policy.judge=before_grasp": "--policy.judge=before_grasp needs a gripper dim",  # the point robot has none
-    "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs a 'diffusion' one",
+    "--policy.base_policy_path=VALUE": "is a 'bgr_value' policy; bgr needs one of ['diffusion', 'multi_task_dit']",
     "--policy.value_policy_path=/nonexistent": "value checkpoint /nonexistent does not exist",
 }
 
