@@ -292,6 +292,59 @@ def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
         mod.merge([a, run("bgr_fetch", "{}", lr="1e-4")])
 
 
+def test_runs_of_one_preset_over_disjoint_model_seeds_merge_as_one_run_of_both():
+    """``--model-seeds 0`` and ``--model-seeds 1`` run apart (the strong held-out plan): merged, the episodes sit in
+    model-seed order, every summary is the one a run of both seeds computes, calibration and gate are joined per
+    model seed and the gate label names the seed below it; overlapping seeds, other settings or other start states
+    are refused."""
+    import random
+
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.studies import merge_results as mod
+
+    rng = random.Random(0)
+    key, horizon = "bgr_caddy/test", PRESETS["strong_40k"].horizon_of("bgr_caddy")
+
+    def episodes():
+        return [EpisodeOutcome(seed=700000 + i, success=(ok := rng.random() < 0.6), steps=(n := rng.randint(60, 200)),
+                               policy_steps=n, recoveries=int(not ok)).to_dict() for i in range(8)]  # fmt: skip
+
+    def run(seed, passed, block=700000):
+        eps = {m: [episodes()] for m in METHODS}
+        summary = {m: summarize([[EpisodeOutcome(**e) for e in eps[m][0]]], horizon) for m in METHODS}
+        return {
+            "preset": "strong_40k",
+            "config": {"model_seeds": str((seed,)), "episodes": "64"},
+            **{metric: {key: {m: summary[m][metric] for m in METHODS}} for metric in summary[METHODS[0]]},
+            "episodes": {key: eps},
+            "calibration": {"bgr_caddy": {str(seed): {"progress_ratio": 0.8}}},
+            "gate": {"bgr_caddy": {str(seed): {"passed": passed}}},
+            "gate_label": {"bgr_caddy": "" if passed else f"base below the gate (model seeds [{seed}])"},
+            "expert_mean_length": {"bgr_caddy": 101.0},
+            "provenance": {"commit": f"c{seed}", "start_states": {"first": block, "count": 64, "purpose": "held-out"}},
+            "wall_s": 5.0,
+        }
+
+    one, zero = run(1, True), run(0, False)
+    merged = mod.merge([one, zero])  # in either order
+    for m in METHODS:
+        assert merged["episodes"][key][m] == zero["episodes"][key][m] + one["episodes"][key][m]
+        both = summarize([[EpisodeOutcome(**e) for e in eps] for eps in merged["episodes"][key][m]], horizon)
+        assert merged["success"][key][m] == both["success"] and both["success"]["n_models"] == 2
+    assert merged["config"]["model_seeds"] == "(0, 1)" and set(merged["calibration"]["bgr_caddy"]) == {"0", "1"}
+    assert merged["gate_label"]["bgr_caddy"] == "base below the gate (model seeds [0])"
+    assert merged["provenance"]["start_states"]["purpose"] == "held-out" and "commit" not in merged["provenance"]
+    assert [p["model_seeds"] for p in merged["parts"]] == [[0], [1]]
+    with pytest.raises(SystemExit, match="different start states"):
+        mod.merge([zero, run(1, True, block=100000)])
+    with pytest.raises(SystemExit, match="appears in more than one run"):
+        mod.merge_model_seeds([zero, run(0, True)])
+    other = run(1, True)
+    other["config"]["episodes"] = "32"
+    with pytest.raises(SystemExit, match=r"differ in preset or settings \(\['episodes'\]\)"):
+        mod.merge([zero, other])
+
+
 def test_train_workers_reads_the_last_logged_interval(tmp_path):
     """benchmarks/train_workers.py times each setting from lerobot-train's own last periodic line."""
 

@@ -1,16 +1,19 @@
 """Merge ``lerobot-bgr benchmark`` runs of one preset into one results folder: runs over disjoint tasks (e.g.
 ``--tasks bgr_so101`` and ``--tasks bgr_fetch`` run apart), or the shards of one run (``--shard 0/2`` and
 ``--shard 1/2``, each with its own ``--output``), whose episodes are joined in start-state order and summarised
-again. Writes ``results.json``, ``results.md``, ``success.png``, ``trigger_times.png``, and each run's trace /
-grasp-point figures copied over.
+again, or runs of one preset over disjoint model seeds (``--model-seeds 0`` and ``--model-seeds 1``), whose
+per-model episodes, calibrations and gates are put side by side in model-seed order. Writes ``results.json``,
+``results.md``, ``success.png``, ``trigger_times.png``, and each run's trace / grasp-point figures copied over.
 
     python benchmarks/merge_results.py --out benchmarks/results/quick_peers runs/so101 runs/fetch
     python benchmarks/merge_results.py --out runs/caddy runs/caddy_shard0 runs/caddy_shard1
+    python benchmarks/merge_results.py --out outputs/heldout/both outputs/heldout/seed0 outputs/heldout/seed1
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import shutil
 from pathlib import Path
@@ -52,11 +55,75 @@ def merge_shards(parts: list[dict]) -> dict:
     return merged
 
 
+def _model_seeds(run: dict) -> tuple[int, ...]:
+    """The model seeds a run evaluated (its config keeps them as the preset's ``str``)."""
+    return tuple(ast.literal_eval(run["config"].get("model_seeds", "()")))
+
+
+def _shared(records: list[dict | None]) -> dict:
+    """The fields every record has with the same value (e.g. the start-state block of several runs' provenance)."""
+    records = [r or {} for r in records]
+    return {k: v for k, v in records[0].items() if all(r.get(k) == v for r in records[1:])}
+
+
+def merge_model_seeds(parts: list[dict]) -> dict:
+    """One results dict from runs of one preset, settings and start states that differ only in their model seeds
+    (``--model-seeds``): the per-model episode lists side by side in model-seed order, every summary recomputed
+    from them, calibration and gate joined per model seed and the below-the-gate label recomputed."""
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.evaluate import EpisodeOutcome, summarize
+
+    seeds = [_model_seeds(p) for p in parts]
+    flat = [s for run in seeds for s in run]
+    if len(set(flat)) != len(flat):
+        raise SystemExit(f"model seeds {seeds}: a model seed appears in more than one run")
+    first = parts[0]
+    for p in parts[1:]:
+        diff = sorted(k for k in set(p["config"]) | set(first["config"])
+                      if k != "model_seeds" and p["config"].get(k) != first["config"].get(k))  # fmt: skip
+        if p["preset"] != first["preset"] or diff:
+            raise SystemExit(f"the runs differ in preset or settings ({diff}): they cannot be merged into one table")
+        if set(p["episodes"]) != set(first["episodes"]):
+            raise SystemExit(f"the runs cover different task variants: {sorted(first['episodes'])} vs "
+                             f"{sorted(p['episodes'])}")  # fmt: skip
+        starts = lambda run: (run.get("provenance") or {}).get("start_states")  # noqa: E731
+        if starts(p) != starts(first):
+            raise SystemExit(f"the runs used different start states: {starts(first)} vs {starts(p)}")
+    order = sorted(range(len(parts)), key=lambda i: seeds[i][0])
+    parts, seeds = [parts[i] for i in order], [seeds[i] for i in order]
+    merged = {k: v for k, v in first.items() if k not in (*PER_KEY, *PER_TASK, "wall_s", "provenance")}
+    merged["config"] = {**first["config"], "model_seeds": str(tuple(sorted(flat)))}
+    merged.update({k: {} for k in PER_KEY})
+    for key in first["episodes"]:
+        env_type = key.split("/")[0]
+        horizon = PRESETS[first["preset"]].horizon_of(env_type)
+        for method in first["episodes"][key]:
+            per_model = [m for p in parts for m in p["episodes"][key][method]]
+            merged["episodes"].setdefault(key, {})[method] = per_model
+            for metric, value in summarize([[EpisodeOutcome(**e) for e in m] for m in per_model], horizon).items():
+                merged[metric].setdefault(key, {})[method] = value
+    for k in ("calibration", "gate"):
+        for p in parts:
+            for env_type, per_seed in p.get(k, {}).items():
+                merged.setdefault(k, {}).setdefault(env_type, {}).update(per_seed)
+    for env_type, gate in merged.get("gate", {}).items():
+        below = [int(s) for s, g in gate.items() if not g["passed"]]
+        merged.setdefault("gate_label", {})[env_type] = f"base below the gate (model seeds {below})" if below else ""
+    merged["expert_mean_length"] = first.get("expert_mean_length", {})
+    merged["provenance"] = _shared([p.get("provenance") for p in parts])
+    merged["wall_s"] = sum(p["wall_s"] for p in parts)
+    merged["parts"] = [{"model_seeds": list(s), "wall_s": p["wall_s"], "provenance": p.get("provenance")}
+                       for s, p in zip(seeds, parts, strict=True)]  # fmt: skip
+    return merged
+
+
 def merge(parts: list[dict]) -> dict:
     """One results dict from runs of the same preset and config whose tasks do not overlap (or, where every run
-    is a shard, :func:`merge_shards`)."""
+    is a shard, :func:`merge_shards`; where the runs differ in their model seeds only, :func:`merge_model_seeds`)."""
     if all("shard" in p for p in parts):
         return merge_shards(parts)
+    if len({_model_seeds(p) for p in parts}) == len(parts) > 1:
+        return merge_model_seeds(parts)
     first = parts[0]
     for p in parts[1:]:  # the same preset settings, except which of its tasks each run did (--tasks)
         diff = sorted(k for k in set(p["config"]) | set(first["config"]) - {"tasks"}
