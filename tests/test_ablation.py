@@ -46,13 +46,56 @@ def test_the_calibrated_ratio_comes_from_a_benchmark_or_a_calibrate_record():
     assert ratio({}, "bgr_caddy", 0) is None
 
 
-@pytest.mark.slow
-def test_variants_run_on_the_same_start_states_with_their_overrides(tmp_path):
+@pytest.fixture(scope="module")
+def smoke_bench(tmp_path_factory):
+    """A benchmark's models/ layout for the smoke preset on PointGoals, without its evaluation."""
     from lerobot_bgr_tools.benchmark_presets import PRESETS
     from lerobot_bgr_tools.benchmark_training import collect_demos, train_models
 
-    bench = tmp_path / "bench"  # a benchmark's models/ layout, without its evaluation
+    bench = tmp_path_factory.mktemp("bench")
     train_models(PRESETS["smoke"], "bgr_point", collect_demos(PRESETS["smoke"], "bgr_point", bench / "data"), bench)
+    return bench
+
+
+def ablation_cmd(bench, *flags):
+    return [sys.executable, str(ROOT / "benchmarks" / "ablation.py"), "--bench", str(bench), "--preset", "smoke",
+            "--env", "bgr_point", "--variant", "test", "--workers", "1", *flags]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_two_ablation_shards_merged_give_the_report_of_one_run(smoke_bench, tmp_path):
+    """``--shard 0/2`` and ``--shard 1/2`` of one ablation (common noise), joined by merge_results, equal a
+    one-process run in every episode and every paired count; shards without common noise, a shard missing or
+    given twice are refused."""
+    variants = ["--variants", "paper=bgr", "often=interval:interval_steps=5"]
+    common = ["--episodes", "4", "--common-noise", *variants]
+    whole = tmp_path / "whole.json"
+    proc = subprocess.run(ablation_cmd(smoke_bench, *common, "--out", str(whole)), capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    shards = []
+    for i in (1, 0):
+        shards.append(tmp_path / f"shard{i}.json")
+        proc = subprocess.run(ablation_cmd(smoke_bench, *common, "--shard", f"{i}/2", "--out", str(shards[-1])),
+                              capture_output=True, text=True)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    assert [len(json.loads(f.read_text())["seeds"]) for f in shards] == [2, 2]
+    merge = [sys.executable, str(ROOT / "benchmarks" / "merge_results.py"), "--out", str(tmp_path / "merged.json")]
+    proc = subprocess.run([*merge, *map(str, shards)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one, merged = json.loads(whole.read_text()), json.loads((tmp_path / "merged.json").read_text())
+    assert merged["episodes"] == one["episodes"] and merged["results"] == one["results"]
+    assert merged["seeds"] == one["seeds"] == [300_000, 300_001, 300_002, 300_003]
+    assert "| often |" in proc.stdout
+    proc = subprocess.run([*merge, str(shards[0]), str(shards[0])], capture_output=True, text=True)
+    assert proc.returncode != 0 and "need each of 0/2 .. 1/2 once" in proc.stderr
+    proc = subprocess.run(ablation_cmd(smoke_bench, "--episodes", "4", *variants, "--shard", "0/2"),
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode != 0 and "--shard needs --common-noise" in proc.stderr
+
+
+@pytest.mark.slow
+def test_variants_run_on_the_same_start_states_with_their_overrides(smoke_bench, tmp_path):
+    bench = smoke_bench
     out = tmp_path / "ablation.json"
     from lerobot_bgr_tools.benchmark_training import trained_checkpoints
 

@@ -8,6 +8,11 @@ per-model episodes, calibrations and gates are put side by side in model-seed or
     python benchmarks/merge_results.py --out benchmarks/results/quick_peers runs/so101 runs/fetch
     python benchmarks/merge_results.py --out runs/caddy runs/caddy_shard0 runs/caddy_shard1
     python benchmarks/merge_results.py --out outputs/heldout/both outputs/heldout/seed0 outputs/heldout/seed1
+
+Given files instead of folders, it joins the ``--out`` reports of the shards of one ``benchmarks/ablation.py`` run
+(``--shard I/N``) into the report one run would have written:
+
+    python benchmarks/merge_results.py --out runs/ablation.json runs/ablation_0.json runs/ablation_1.json
 """
 
 from __future__ import annotations
@@ -149,9 +154,26 @@ def merge(parts: list[dict]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", type=Path, nargs="+", help="benchmark output folders (each with results.json)")
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("runs", type=Path, nargs="+",
+                    help="benchmark output folders (each with results.json), or the --out files of the shards of "
+                    "one benchmarks/ablation.py run")  # fmt: skip
+    ap.add_argument("--out", type=Path, required=True, help="the merged folder (benchmark runs) or file (ablations)")
     args = ap.parse_args()
+    if all(r.is_file() for r in args.runs):  # ablation reports
+        from lerobot_bgr_tools.studies.ablation import merge_shards as merge_ablation_shards
+        from lerobot_bgr_tools.studies.ablation import table
+
+        reports = [json.loads(r.read_text()) for r in args.runs]
+        if not all("variants" in r for r in reports):
+            raise SystemExit("files given: expected benchmarks/ablation.py reports (with 'variants')")
+        merged = merge_ablation_shards(reports)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(merged, indent=1))
+        print(table(merged["results"], next(iter(merged["variants"]))))
+        print(f"wrote {args.out} ({len(merged['seeds'])} start states from {len(reports)} shards)")
+        return
+    if missing := [str(r) for r in args.runs if not (r / "results.json").is_file()]:
+        raise SystemExit(f"no results.json in {missing}")
     parts = [json.loads((r / "results.json").read_text()) for r in args.runs]
     merged = merge(parts)
     args.out.mkdir(parents=True, exist_ok=True)
