@@ -449,6 +449,16 @@ def test_shards_split_whole_evaluation_batches():
             parse_shard(bad)
 
 
+def test_shards_without_common_noise_are_refused_before_any_work(tmp_path):
+    """Without common noise an episode's noise depends on the episodes its job ran before it: refused at once."""
+    from lerobot_bgr_tools.benchmark import benchmark
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+
+    with pytest.raises(SystemExit, match="--shard needs common noise"):
+        benchmark(PRESETS["smoke"], tmp_path / "out", shard=(0, 2), common_noise=False)
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.slow
 def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path):
     """``--shard 0/2`` and ``--shard 1/2`` (each its own output, the same demos and models), merged by

@@ -85,9 +85,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=parse_shard,
         default=None,
         metavar="I/N",
-        help="evaluate only shard I of N (0-based) of the start states, split by whole evaluation batches so that "
-        "every episode runs as in one run; any scheduler can run the N shards, each with its own --output, and "
-        "benchmarks/merge_results.py joins them (demos, training, calibration and gate are redone in each)",
+        help="evaluate only shard I of N (0-based) of the start states (common noise only), split by whole "
+        "evaluation batches so that every episode runs as in one run; any scheduler can run the N shards, each "
+        "with its own --output, and benchmarks/merge_results.py joins them (demos, training, calibration and "
+        "gate are redone in each)",
     )
     parser.add_argument(
         "--workers",
@@ -302,6 +303,10 @@ def benchmark(
     from lerobot_bgr_tools.evaluate import summarize
     from lerobot_bgr_tools.provenance import provenance
 
+    if shard is not None and not common_noise:
+        raise SystemExit("--shard needs common noise (the default; not --no-common-noise): without it an episode's "
+                         "noise depends on the episodes run before it in its job, so shards would not give one "
+                         "run's episodes")  # fmt: skip
     if shard is not None and not shard_seeds(list(range(preset.episodes)), preset.batch_size, shard):
         raise SystemExit(f"--shard {shard[0]}/{shard[1]} holds none of the {preset.episodes} start states (batches "
                          f"of {preset.batch_size}): use fewer shards")  # fmt: skip

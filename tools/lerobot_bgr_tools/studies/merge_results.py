@@ -145,8 +145,11 @@ def merge(parts: list[dict]) -> dict:
             merged[k].update(p.get(k, {}))
     merged["wall_s"] = sum(p["wall_s"] for p in parts)
     merged["parts"] = [
-        {"tasks": sorted({k.split("/")[0] for k in p["success"]}), "wall_s": p["wall_s"],
-         "provenance": p.get("provenance")}
+        {
+            "tasks": sorted({k.split("/")[0] for k in p["success"]}),
+            "wall_s": p["wall_s"],
+            "provenance": p.get("provenance"),
+        }
         for p in parts  # fmt: skip
     ]
     return merged
