@@ -145,11 +145,20 @@ def calibrate_progress_ratio(
     """
     if not successful_traces:
         raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
+    minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
+    return quantile_ratio_from_scores(minima, quantile=quantile, margin=margin)
+
+
+def quantile_ratio_from_scores(minima: Sequence[float], *, quantile: float = 0.0, margin: float = 0.9) -> Calibration:
+    """:func:`calibrate_progress_ratio` from the successful rollouts' scores (:func:`min_progress_ratio`), however
+    they were obtained (value traces, or a shadow run's logged upper bounds)."""
+    if not minima:
+        raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
     if not 0 <= quantile < 1:
         raise ValueError(f"quantile must lie in [0, 1), got {quantile}")
     if not 0 < margin <= 1:
         raise ValueError(f"margin must lie in (0, 1], got {margin}")
-    minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
+    minima = [float(m) for m in minima]
     # a rollout that lost progress with confidence (minimum <= 0) triggers at any ratio: it made a mistake it
     # recovered from by itself, and says nothing about how slow a working attempt may be
     usable = torch.tensor([m for m in minima if 0 < m < math.inf], dtype=torch.float64)
@@ -220,13 +229,26 @@ def conformal_progress_ratio(
     for the training-conditional bound instead (:func:`conformal_rank`): the rate holds with that probability for
     *this* calibration, not only on average over calibrations; it needs more rollouts for the same rate.
     """
+    if not successful_traces:
+        raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
+    minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
+    return conformal_ratio_from_scores(
+        minima, target_false_trigger_rate=target_false_trigger_rate, margin=margin, confidence=confidence
+    )
+
+
+def conformal_ratio_from_scores(
+    minima: Sequence[float], *, target_false_trigger_rate: float, margin: float = 1.0, confidence: float | None = None
+) -> Calibration:
+    """:func:`conformal_progress_ratio` from the successful rollouts' scores (:func:`min_progress_ratio`),
+    however they were obtained (value traces, or a shadow run's logged upper bounds); the same guarantee."""
     if not 0 < target_false_trigger_rate < 1:
         raise ValueError(f"target_false_trigger_rate must lie in (0, 1), got {target_false_trigger_rate}")
     if not 0 < margin <= 1:
         raise ValueError(f"margin must lie in (0, 1], got {margin}")
-    if not successful_traces:
+    if not minima:
         raise ValueError("no successful rollouts to calibrate on: keep the paper's progress_ratio = 1")
-    minima = rollout_scores(successful_traces, k, n_std, expected_progress_per_step, judged)
+    minima = [float(m) for m in minima]
     n = len(minima)
     j = conformal_rank(n, target_false_trigger_rate, confidence)
     if j < 1:

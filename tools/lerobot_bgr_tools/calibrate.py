@@ -4,7 +4,9 @@ The bare base policy runs on the env's ``train`` variant with the value head rea
 successful rollouts set the ratio (:func:`lerobot_bgr.calibration.calibrate_progress_ratio`, or with
 ``--target-false-trigger-rate`` the split-conformal rule). ``--rollouts`` calibrates from base rollouts recorded
 before (``lerobot-bgr record-rollouts`` on ``train``) instead of rolling out again: on a robot, rollouts are
-the expensive part, and one recording serves every value head and monitor setting. Use the printed
+the expensive part, and one recording serves every value head and monitor setting. ``--shadow`` calibrates a
+bgr checkpoint from the telemetry of a shadow run (``--policy.judge=never``) on the user's own robot or env,
+where the monitor logged what it would have done (:mod:`lerobot_bgr_tools.shadow`). Use the printed
 value with ``lerobot-eval --policy.type=bgr ... --policy.progress_ratio=<ratio>``. This is a departure from the
 paper, which compares with the experts' pace (ratio 1); see docs/method.md, "Choices the paper leaves open".
 """
@@ -24,9 +26,24 @@ from lerobot_bgr.rules import DEFAULT_FALSE_TRIGGER_RATE, JUDGE_RULES
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from lerobot_bgr_envs.tasks import TASKS
 
-    parser.add_argument("--base", required=True, help="trained diffusion checkpoint (pretrained_model dir)")
-    parser.add_argument("--value", required=True, help="trained bgr_value checkpoint (pretrained_model dir)")
-    parser.add_argument("--env", required=True, choices=sorted(TASKS), help="env type; its train variant is rolled out")
+    # --base / --value / --env are required unless --shadow (checked in run: argparse cannot say "unless")
+    parser.add_argument("--base", default=None, help="trained diffusion checkpoint (pretrained_model dir)")
+    parser.add_argument("--value", default=None, help="trained bgr_value checkpoint (pretrained_model dir)")
+    parser.add_argument("--env", default=None, choices=sorted(TASKS), help="env type; its train variant is rolled out")
+    parser.add_argument(
+        "--shadow",
+        type=Path,
+        default=None,
+        help="calibrate from a shadow run's telemetry (--policy.judge=never --policy.telemetry_path=<this file>) "
+        "instead of new rollouts: needs --policy and --successful-episodes, not --base / --value / --env",
+    )
+    parser.add_argument("--policy", default=None, help="with --shadow: the bgr checkpoint (dir or hub id) that ran it")
+    parser.add_argument(
+        "--successful-episodes",
+        default=None,
+        help="with --shadow: which of its episodes succeeded: 'all', indices and ranges ('0,2,5-9'; numbered as "
+        "lerobot-eval numbers them), or lerobot-eval's eval_info.json",
+    )
     parser.add_argument("--out", type=Path, required=True, help="where the calibration (JSON) is written")
     # None, not their values, by default: with --rollouts any given value is refused, even one equal to the default
     parser.add_argument("--episodes", type=int, default=None, help="base rollouts (their successes are used; 32)")
@@ -165,6 +182,12 @@ def run(args: argparse.Namespace) -> dict:
     :func:`calibrate_from_rollouts`)."""
     if args.confidence is not None and args.target_false_trigger_rate is None:
         raise SystemExit("--confidence qualifies --target-false-trigger-rate: not with the quantile rule ('none')")
+    if args.shadow is not None:
+        return _run_shadow(args)
+    if given := [f for f in ("policy", "successful_episodes") if getattr(args, f) is not None]:
+        raise SystemExit(f"--{given[0].replace('_', '-')} is for --shadow only")
+    if missing := [f"--{f}" for f in ("base", "value", "env") if getattr(args, f) is None]:
+        raise SystemExit(f"calibrate needs {', '.join(missing)} (or --shadow <log> --policy <bgr checkpoint>)")
     if args.rollouts is not None:
         given = [f for f, v in (("--episodes", args.episodes), ("--seed", args.seed), ("--horizon", args.horizon))
                  if v is not None]  # fmt: skip
@@ -187,6 +210,28 @@ def run(args: argparse.Namespace) -> dict:
         confidence=args.confidence,
         **judge_args(args),
     )
+
+
+def _run_shadow(args: argparse.Namespace) -> dict:
+    """``calibrate --shadow``: the log holds the rollouts and the checkpoint the monitor, so every flag that would
+    choose either is refused rather than ignored."""
+    from lerobot_bgr_tools.shadow import calibrate_from_shadow
+
+    chosen = {"--base": args.base, "--value": args.value, "--env": args.env, "--rollouts": args.rollouts,
+              "--episodes": args.episodes, "--seed": args.seed, "--horizon": args.horizon, "--k": args.k,
+              "--n-std": args.n_std, "--grasp-threshold": args.grasp_threshold}  # fmt: skip
+    if given := [f for f, v in chosen.items() if v is not None]:
+        raise SystemExit(f"--shadow: the log and --policy fix the rollouts and the monitor; drop {', '.join(given)}")
+    if args.policy is None or args.successful_episodes is None:
+        raise SystemExit("--shadow needs --policy (the bgr checkpoint that ran it) and --successful-episodes")
+    try:
+        return calibrate_from_shadow(
+            args.policy, args.shadow, args.successful_episodes, args.out, quantile=args.quantile, margin=args.margin,
+            target_false_trigger_rate=args.target_false_trigger_rate, confidence=args.confidence, judge=args.judge,
+            obstruction_lag=args.obstruction_lag,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"calibrate --shadow: {e}") from None
 
 
 def judge_args(args: argparse.Namespace) -> dict:
