@@ -2,9 +2,13 @@
 
     OMP_NUM_THREADS=1 python benchmarks/select_action_overhead.py [--steps 32] [--out benchmarks/results/overhead]
 
-Sub-policies have random weights (timing does not depend on training) and are built on a few PointGoals demos:
-``state`` is a state-only diffusion (UNet 64-128-256) with an MLP value head; ``pixels`` adds one 84x84 camera,
-one ResNet-18 (GroupNorm) in both the diffusion and the value head. Horizon 16, 8 executed actions per chunk, the
+Sub-policies have random weights (timing does not depend on training) and are built on a few demos:
+``state`` is a state-only diffusion (UNet 64-128-256) on PointGoals with an MLP value head; ``pixels`` adds one
+84x84 camera, one ResNet-18 (GroupNorm) in both the diffusion and the value head; ``pixels2`` is CaddyGrasp's
+two 84x84 cameras (agentview and eye-in-hand, 4 scripted demos) with proprio, a ResNet-18 shared by the cameras in
+each. ``--bases multi_task_dit`` times LeRobot's ``multi_task_dit`` (its default transformer, DDIM-10) over a
+randomly initialised full-size CLIP ViT-B/16 (images resized to 224x224; no download: the compute is the same)
+instead of the diffusion base, with the same bgr value head. Horizon 16, 8 executed actions per chunk, the
 base's sampler DDIM-10 and DDPM-100. For 1 and 8 envs it times ``select_action`` of the bare diffusion, then of
 bgr before any failure (value head + monitor, one chunk) and after failures (every env holds an avoidance point,
 so each chunk boundary samples N chunks per env; N = 1, 3, 10), for the cost options of
@@ -17,7 +21,7 @@ Per setting: mean, p95 and max ms per control step over all timed steps (chunk b
 the mean hides), the ratio of the means to the bare policy of the same obs / sampler / env count, and bgr's time
 split into value head, monitor, sampling and skew. The bare policy is timed *between* each setting's steps, in
 alternating blocks of one chunk (8 steps), and each ratio is against those paired bare steps, so a busy moment of
-the machine slows both sides of a ratio alike; the "bare diffusion" row pools every paired bare block. bgr runs
+the machine slows both sides of a ratio alike; the "bare <base>" row pools every paired bare block. bgr runs
 with ``k = 20`` (the robosuite tasks'), so strides 2, 4, 5 and 10 all divide it. Writes ``overhead.json`` (every
 number, with the machine) and ``overhead.md`` (the table) to ``--out``.
 """
@@ -25,6 +29,8 @@ number, with the machine) and ``overhead.md`` (the table) to ``--out``.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import platform
@@ -40,20 +46,48 @@ import torch
 from lerobot_bgr_envs.point import PointGoalsEnv, PointGoalsExpert
 from lerobot_bgr_envs.recording import record_demos
 from lerobot_bgr_tools.factory import make_bgr_policy
-from lerobot_bgr_tools.small_models import make_checkpoint, state_value_config, tiny_diffusion_config
+from lerobot_bgr_tools.small_models import NORM, make_checkpoint, state_value_config, tiny_diffusion_config
 
 BUDGET_MS = 50.0  # one step of 20 Hz control
 
 
-def observations(n: int, pixels: bool, rng) -> dict:
-    env = PointGoalsEnv(obs_type="pixels_state" if pixels else "state", image_size=84)
-    batch = {
-        "observation.state": torch.from_numpy(rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)),
-        "observation.environment_state": torch.from_numpy(np.repeat(env.goals.flatten()[None], n, 0)),
-    }
-    if pixels:
-        batch["observation.images.top"] = torch.rand(n, 3, 84, 84)
+# obs setting -> (env type whose features and geometry bgr uses, its obs_type)
+OBS = {
+    "state": ("bgr_point", "state"),
+    "pixels": ("bgr_point", "pixels_state"),
+    "pixels2": ("bgr_caddy", "pixels_state"),
+}
+TASK = "pick up the object"  # the task string a multi_task_dit base is conditioned on
+
+
+def observations(n: int, obs: str, features: dict, rng) -> dict:
+    """A batch of ``n`` observations with the given input features (PointGoals: its goals as the env state)."""
+    batch = {}
+    for key, ft in features.items():
+        if key.startswith("observation.images."):
+            batch[key] = torch.rand(n, *ft.shape)
+        else:
+            batch[key] = torch.from_numpy(rng.uniform(-0.5, 0.5, (n, *ft.shape)).astype(np.float32))
+    if OBS[obs][0] == "bgr_point":
+        goals = PointGoalsEnv(obs_type=OBS[obs][1], image_size=84).goals.flatten()
+        batch["observation.environment_state"] = torch.from_numpy(np.repeat(goals[None], n, 0).astype(np.float32))
+    batch["task"] = [TASK] * n
     return batch
+
+
+def offline_vit_b16(tmp: Path) -> str:
+    """A random full-size CLIP ViT-B/16 filed in a private hub cache, offline, as a repo id ``multi_task_dit``
+    loads (its encoder names must contain "clip")."""
+    import huggingface_hub.constants as constants
+
+    from lerobot_bgr_tools.offline_clip import install_in_hub_cache, save_clip
+
+    repo = "bgr-bench/clip-vit-b-16"
+    cache = tmp / "hub"
+    if not cache.exists():
+        install_in_hub_cache(save_clip(tmp / "clip", size="vit-b-16"), repo, cache)
+    constants.HF_HUB_CACHE, constants.HF_HUB_OFFLINE = str(cache), True
+    return repo
 
 
 class Timers:
@@ -117,111 +151,151 @@ SETTINGS = [
     ("after failure, N=10, candidates at half steps", 10, {"candidate_num_inference_steps": HALF}, {}),
     ("after failure, N=10, half steps + stride 5 aligned", 10,
      {"candidate_num_inference_steps": HALF, "value_stride": 5, **ALIGNED}, {}),
+    ("after failure, N=10, half steps + stride 10 aligned", 10,
+     {"candidate_num_inference_steps": HALF, "value_stride": 10, **ALIGNED}, {}),
 ]  # fmt: skip
 STATE_SKIPS = ("48x48", "rows repeated")  # no camera: nothing to resize or encode
 DDPM_ROWS = ("before failures", "value_stride=10 aligned", "N=1", "N=10", "candidates at half steps")  # DDPM: slow
 
 
-def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict):
-    """Demos, and base / value checkpoints for one obs type and sampler (cached per value variant)."""
-    pixels = obs == "pixels"
-    root = tmp / f"demos_{obs}"
-    if not root.exists():
-        record_demos(
-            lambda: PointGoalsEnv(obs_type="pixels_state" if pixels else "state", image_size=84),
-            PointGoalsExpert, root, "local/point", range(4), use_videos=False,
+def demos(tmp: Path, obs: str) -> tuple[Path, str]:
+    """A few demos with ``obs``'s features (the checkpoints' normalisation stats): root and repo id."""
+    env_type, obs_type = OBS[obs]
+    root, repo = tmp / f"demos_{obs}", f"local/{obs}"
+    if root.exists():
+        return root, repo
+    if env_type == "bgr_point":
+        record_demos(lambda: PointGoalsEnv(obs_type=obs_type, image_size=84), PointGoalsExpert, root, repo, range(4),
+                     use_videos=False)  # fmt: skip
+    else:
+        from lerobot_bgr_tools.collect import CollectRequest, collect
+
+        collect(CollectRequest(env=env_type, episodes=4, root=root, repo_id=repo, obs_type=obs_type, videos=False))
+    return root, repo
+
+
+def base_config(base_type: str, scheduler: str, tmp: Path):
+    if base_type == "multi_task_dit":
+        from lerobot.policies.multi_task_dit.configuration_multi_task_dit import MultiTaskDiTConfig
+
+        clip = offline_vit_b16(tmp)
+        return MultiTaskDiTConfig(
+            device="cpu", horizon=16, n_action_steps=8, n_obs_steps=2, objective="diffusion",
+            noise_scheduler_type=scheduler, num_inference_steps=10 if scheduler == "DDIM" else None,
+            vision_encoder_name=clip, text_encoder_name=clip, image_resize_shape=(224, 224), image_crop_shape=None,
+            normalization_mapping=NORM,
         )  # fmt: skip
-    base = tmp / f"base_{obs}_{scheduler}"
+    dcfg = tiny_diffusion_config()
+    dcfg.down_dims = (64, 128, 256)
+    dcfg.noise_scheduler_type = scheduler
+    dcfg.num_inference_steps = 10 if scheduler == "DDIM" else None
+    return dcfg
+
+
+def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict, base_type: str = "diffusion"):
+    """Demos, and base / value checkpoints for one obs type, base type and sampler (cached per value variant)."""
+    root, repo = demos(tmp, obs)
+    base = tmp / f"base_{obs}_{base_type}_{scheduler}"
     if not base.exists():
-        dcfg = tiny_diffusion_config()
-        dcfg.down_dims = (64, 128, 256)
-        dcfg.noise_scheduler_type = scheduler
-        dcfg.num_inference_steps = 10 if scheduler == "DDIM" else None
         torch.manual_seed(0)
-        make_checkpoint(dcfg, root, base, "local/point")
+        make_checkpoint(base_config(base_type, scheduler, tmp), root, base, repo)
     tag = "_".join(f"{k}{v}" for k, v in value_overrides.items()) or "plain"
     value = tmp / f"value_{obs}_{tag}"
     if not value.exists():
         vcfg = state_value_config()
-        vcfg.value_inputs = "images" if pixels else "state"
+        vcfg.value_inputs = "state" if obs == "state" else "images"
         for k, v in value_overrides.items():
             setattr(vcfg, k, v)
         torch.manual_seed(0)
-        make_checkpoint(vcfg, root, value, "local/point")
+        make_checkpoint(vcfg, root, value, repo)
     return base, value
 
 
 def run(args) -> list[dict]:
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for obs in args.obs:
-            obs_type = "pixels_state" if obs == "pixels" else "state"
-            for scheduler in args.schedulers:
-                steps = args.steps if scheduler == "DDIM" else max(8, args.steps // 2)
-                base, _ = build(tmp, obs, scheduler, {})
-                from lerobot.configs.policies import PreTrainedConfig
-                from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-                from lerobot.policies.factory import make_pre_post_processors
+        for base_type in args.bases:
+            for obs in args.obs:
+                env_type, obs_type = OBS[obs]
+                for scheduler in args.schedulers:
+                    steps = args.steps if scheduler == "DDIM" else max(8, args.steps // 2)
+                    base, _ = build(tmp, obs, scheduler, {}, base_type)
+                    bcfg = PreTrainedConfig.from_pretrained(base)
+                    with contextlib.redirect_stdout(io.StringIO()):  # transformers' load report
+                        bare = get_policy_class(bcfg.type).from_pretrained(base, config=bcfg)
+                    bare_pre, bare_post = make_pre_post_processors(bcfg, pretrained_path=str(base))
+                    for num_envs in args.envs:
+                        rows += time_settings(args, tmp, base_type, obs, env_type, obs_type, scheduler, steps, base,
+                                              bare, bare_pre, bare_post, num_envs, rng)  # fmt: skip
+    return rows
 
-                bcfg = PreTrainedConfig.from_pretrained(base)
-                bare = DiffusionPolicy.from_pretrained(base, config=bcfg)
-                bare_pre, bare_post = make_pre_post_processors(bcfg, pretrained_path=str(base))
-                for num_envs in args.envs:
-                    batch = observations(num_envs, obs == "pixels", rng)
 
-                    def bare_step(batch=batch, bare=bare, bare_pre=bare_pre, bare_post=bare_post):
-                        with torch.inference_mode():
-                            bare_post(bare.select_action(bare_pre(dict(batch))))
+def time_settings(args, tmp, base_type, obs, env_type, obs_type, scheduler, steps, base, bare, bare_pre, bare_post,
+                  num_envs, rng) -> list[dict]:  # fmt: skip
+    """Every setting's row for one base, obs type, sampler and env count, each paired with the bare base."""
+    rows = []
+    batch = observations(num_envs, obs, bare.config.input_features, rng)
 
-                    bare.reset()
-                    own_steps = 10 if scheduler == "DDIM" else 100
-                    common = {"obs": obs, "sampler": f"{scheduler}-{own_steps}", "envs": num_envs,
-                              "threads": args.threads}  # fmt: skip
-                    bare_row = common | {"setting": "bare diffusion", "x_bare": 1.0, "split": {}}
-                    rows.append(bare_row)
-                    all_bare = []
-                    for label, n, overrides, value_overrides in SETTINGS:
-                        if obs == "state" and any(s in label for s in STATE_SKIPS):
-                            continue
-                        if scheduler == "DDPM" and not any(label.endswith(r) for r in DDPM_ROWS):
-                            continue  # DDPM-100: the main rows only (each step of it is slow here)
-                        if overrides.get("candidate_num_inference_steps") == HALF:
-                            overrides = overrides | {"candidate_num_inference_steps": own_steps // 2}
-                        _, value = build(tmp, obs, scheduler, value_overrides)
-                        policy, pre, post = make_bgr_policy(
-                            "bgr_point", "test", base, value, "bgr", {"k": K, "num_samples": n or 1, **overrides},
-                            obs_type=obs_type, image_size=84,
-                        )  # fmt: skip
-                        policy.eval()
+    def bare_step(batch=batch, bare=bare, bare_pre=bare_pre, bare_post=bare_post):
+        with torch.inference_mode():
+            bare_post(bare.select_action(bare_pre(dict(batch))))
 
-                        def step(policy=policy, pre=pre, post=post, batch=batch):
-                            with torch.inference_mode():
-                                post(policy.select_action(pre(dict(batch))))
+    bare.reset()
+    own_steps = 10 if scheduler == "DDIM" else 100
+    common = {"base": base_type, "obs": obs, "sampler": f"{scheduler}-{own_steps}", "envs": num_envs,
+              "threads": args.threads}  # fmt: skip
+    bare_row = common | {"setting": f"bare {base_type}", "x_bare": 1.0, "split": {}}
+    rows.append(bare_row)
+    all_bare = []
+    for label, n, overrides, value_overrides in SETTINGS:
+        if obs == "state" and any(s in label for s in STATE_SKIPS):
+            continue
+        if scheduler == "DDPM" and not any(label.endswith(r) for r in DDPM_ROWS):
+            continue  # DDPM-100: the main rows only (each step of it is slow here)
+        if args.settings and not any(pattern in label for pattern in args.settings):
+            continue
+        if overrides.get("candidate_num_inference_steps") == HALF:
+            overrides = overrides | {"candidate_num_inference_steps": own_steps // 2}
+        _, value = build(tmp, obs, scheduler, value_overrides, base_type)
+        with contextlib.redirect_stdout(io.StringIO()):
+            policy, pre, post = make_bgr_policy(
+                env_type, "test", base, value, "bgr", {"k": K, "num_samples": n or 1, **overrides},
+                obs_type=obs_type, image_size=84,
+            )  # fmt: skip
+        policy.eval()
 
-                        step()  # builds the per-env state
-                        timers = Timers()
-                        timers.wrap(policy, "_value_distribution", "value")
-                        timers.wrap(policy, "sample_chunks", "sample")
-                        timers.wrap(policy.controller, "observe", "monitor")
-                        timers.wrap(policy.controller, "choose", "skew")
-                        policy.controller.trigger.progress_ratio = 1e-9  # do the monitor's work, never trigger
-                        if n is not None:
-                            with torch.inference_mode():  # the rollout state was made under inference mode
-                                policy.controller.memory.add(torch.arange(num_envs), torch.full((num_envs, 2), 0.4))
-                        ms_bare, ms = time_paired(bare_step, step, steps, args.repeats)
-                        all_bare.append(ms_bare)
-                        timed = len(ms) + 8
-                        split = {k: v / timed * 1e3 for k, v in timers.total.items()}
-                        row = common | {"setting": label, "ms": summary(ms), "split": split}
-                        row["bare_ms"] = summary(ms_bare)  # the bare policy's steps timed between this one's
-                        row["x_bare"] = row["ms"]["mean"] / row["bare_ms"]["mean"]
-                        rows.append(row)
-                        print(line(row), flush=True)
-                    bare_row["ms"] = summary(np.concatenate(all_bare))  # every paired bare block pooled
-                    print(line(bare_row), flush=True)
+        def step(policy=policy, pre=pre, post=post, batch=batch):
+            with torch.inference_mode():
+                post(policy.select_action(pre(dict(batch))))
+
+        step()  # builds the per-env state
+        timers = Timers()
+        timers.wrap(policy, "_value_distribution", "value")
+        timers.wrap(policy, "sample_chunks", "sample")
+        timers.wrap(policy.controller, "observe", "monitor")
+        timers.wrap(policy.controller, "choose", "skew")
+        policy.controller.trigger.progress_ratio = 1e-9  # do the monitor's work, never trigger
+        if n is not None:
+            dims = policy.action_space.position_dim
+            with torch.inference_mode():  # the rollout state was made under inference mode
+                policy.controller.memory.add(torch.arange(num_envs), torch.full((num_envs, dims), 0.4))
+        ms_bare, ms = time_paired(bare_step, step, steps, args.repeats)
+        all_bare.append(ms_bare)
+        timed = len(ms) + 8
+        split = {k: v / timed * 1e3 for k, v in timers.total.items()}
+        row = common | {"setting": label, "ms": summary(ms), "split": split}
+        row["bare_ms"] = summary(ms_bare)  # the bare policy's steps timed between this one's
+        row["x_bare"] = row["ms"]["mean"] / row["bare_ms"]["mean"]
+        rows.append(row)
+        print(line(row), flush=True)
+    bare_row["ms"] = summary(np.concatenate(all_bare))  # every paired bare block pooled
+    print(line(bare_row), flush=True)
     return rows
 
 
@@ -230,14 +304,16 @@ def line(row: dict) -> str:
     keys = ("value", "monitor", "sample", "skew")
     split = " | ".join(f"{sp.get(k, 0):.2f}" for k in keys) if sp else " | ".join("–" for _ in keys)
     return (
-        f"| {row['obs']} | {row['sampler']} | {row['envs']} | {row['setting']} | {ms['mean']:.2f} | {ms['p95']:.2f} | "
+        f"| {row.get('base', 'diffusion')} | {row['obs']} | {row['sampler']} | {row['envs']} | {row['setting']} | "
+        f"{ms['mean']:.2f} | {ms['p95']:.2f} | "
         f"{ms['max']:.1f} | {row['x_bare']:.2f}× | {split} |"
     )
 
 
 HEADER = (
-    "| obs | sampler | envs | setting | mean ms | p95 ms | max ms | × bare | value | monitor | sampling | skew |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|---|"
+    "| base | obs | sampler | envs | setting | mean ms | p95 ms | max ms | × bare | value | monitor | sampling "
+    "| skew |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -245,7 +321,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=32, help="timed control steps per repeat (a multiple of 8)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--obs", nargs="+", choices=["state", "pixels"], default=["state", "pixels"])
+    ap.add_argument("--obs", nargs="+", choices=sorted(OBS), default=["state", "pixels"])
+    ap.add_argument("--bases", nargs="+", choices=["diffusion", "multi_task_dit"], default=["diffusion"])
+    ap.add_argument("--settings", nargs="+", default=None, help="only the settings whose label holds one of these")
     ap.add_argument("--schedulers", nargs="+", choices=["DDIM", "DDPM"], default=["DDIM", "DDPM"])
     ap.add_argument("--envs", nargs="+", type=int, default=[1, 8])
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the standing measurement: 1)")
