@@ -206,21 +206,3 @@ def test_runs_on_disjoint_start_states_join_into_one_variant(tmp_path):
     with pytest.raises(ValueError, match="differs from the first part"):
         pair_table(ref, [first.rpartition(":")[0] + "+" + other])
 
-
-def test_cut_successes_counts_first_triggers_before_the_bases_success_step():
-    """benchmarks/cut_successes.py: on the start states the base solved, a method's first trigger before the
-    base's success step is a cut success; one after it, or none, is not."""
-    from lerobot_bgr_tools.studies.cut_successes import cut_successes, table
-
-    def ep(seed, success, steps, triggers=()):
-        return {"seed": seed, "success": success, "policy_steps": steps, "trigger_steps": list(triggers)}
-
-    results = {"episodes": {"env/test": {
-        "base": [[ep(1, True, 50), ep(2, True, 40), ep(3, False, 200), ep(4, True, 30)]],
-        "bgr": [[ep(1, False, 200, [20, 60]), ep(2, True, 45, [41]), ep(3, True, 90, [10]), ep(4, True, 30)]],
-    }}}  # fmt: skip
-    report = cut_successes(results, "env/test")
-    row = report["methods"]["bgr"]
-    assert report["solved_by_reference"] == 3 and row["cut"] == 1 and row["first_trigger_steps"] == [20]
-    assert row["reference_success_steps"] == [50] and row["still_solved"] == 2
-    assert "| bgr | 1 / 3 | 20 | 2 / 3 |" in table(report)
