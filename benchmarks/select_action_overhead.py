@@ -258,7 +258,7 @@ def time_settings(args, tmp, base_type, obs, env_type, obs_type, scheduler, step
             continue
         if scheduler == "DDPM" and not any(label.endswith(r) for r in DDPM_ROWS):
             continue  # DDPM-100: the main rows only (each step of it is slow here)
-        if args.settings and not any(pattern in label for pattern in args.settings):
+        if args.settings and label not in args.settings:
             continue
         if overrides.get("candidate_num_inference_steps") == HALF:
             overrides = overrides | {"candidate_num_inference_steps": own_steps // 2}
@@ -317,18 +317,43 @@ HEADER = (
 )
 
 
+def median_of(runs: list[Path]) -> str:
+    """The median × bare of each setting over several runs' ``overhead.json`` (each ratio paired within its run),
+    with every run's own ratio beside it."""
+    def key_of(row: dict) -> tuple:
+        return row.get("base", "diffusion"), row["obs"], row["sampler"], row["envs"], row["setting"]
+
+    tables = [json.loads((r / "overhead.json").read_text())["rows"] for r in runs]
+    keys = [key_of(r) for r in tables[0]]
+    lines = ["| base | obs | sampler | envs | setting | median × bare | runs |", "|---|---|---|---|---|---|---|"]
+    for key in keys:
+        ratios = [row["x_bare"] for rows in tables for row in rows if key_of(row) == key]
+        if len(ratios) != len(tables):
+            raise SystemExit(f"{key} is not in every run: they are not runs of one setting list")
+        runs_text = ", ".join(f"{x:.2f}×" for x in ratios)
+        lines.append("| " + " | ".join(str(k) for k in key) + f" | {float(np.median(ratios)):.2f}× | {runs_text} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=32, help="timed control steps per repeat (a multiple of 8)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--obs", nargs="+", choices=sorted(OBS), default=["state", "pixels"])
     ap.add_argument("--bases", nargs="+", choices=["diffusion", "multi_task_dit"], default=["diffusion"])
-    ap.add_argument("--settings", nargs="+", default=None, help="only the settings whose label holds one of these")
+    ap.add_argument(
+        "--settings", nargs="+", default=None, help="only these settings (their labels as the table prints them)"
+    )
     ap.add_argument("--schedulers", nargs="+", choices=["DDIM", "DDPM"], default=["DDIM", "DDPM"])
     ap.add_argument("--envs", nargs="+", type=int, default=[1, 8])
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the standing measurement: 1)")
     ap.add_argument("--out", type=Path, default=None, help="folder for overhead.json and overhead.md")
+    ap.add_argument("--median-of", nargs="+", type=Path, default=None,
+                    help="no timing: the median ratio of each setting over these runs' --out folders")  # fmt: skip
     args = ap.parse_args()
+    if args.median_of:
+        print(median_of(args.median_of))
+        return
     print(f"torch {torch.__version__}, {args.threads} thread(s), {args.steps} x {args.repeats} steps per setting "
           f"(DDPM: half), 8 actions per chunk; per-step budget of 20 Hz control: {BUDGET_MS:.0f} ms")  # fmt: skip
     print(HEADER)

@@ -529,3 +529,28 @@ def test_a_run_trained_past_the_presets_steps_stands_in_only_with_its_checkpoint
     assert train_policy(*args, 4, 0, ()) == run / "checkpoints" / "last" / "pretrained_model"
     with pytest.raises(SystemExit, match="trained to step 4, past the 3 asked, and keeps no checkpoint at step 3"):
         train_policy(*args, 3, 0, ())
+
+
+def test_overhead_medians_pair_each_setting_across_runs(tmp_path):
+    """benchmarks/select_action_overhead.py --median-of: per setting, the median of the runs' own paired ratios,
+    each run's beside it; runs of other setting lists are refused."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "select_action_overhead.py"
+    spec = importlib.util.spec_from_file_location("select_action_overhead", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def run(name, ratios):
+        rows = [{"base": "diffusion", "obs": "pixels2", "sampler": "DDIM-10", "envs": 1, "setting": s, "x_bare": x}
+                for s, x in ratios.items()]  # fmt: skip
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "overhead.json").write_text(json.dumps({"rows": rows}))
+        return tmp_path / name
+
+    runs = [run(f"r{i}", {"bare diffusion": 1.0, "after failure, N=10": x}) for i, x in enumerate((4.5, 4.8, 4.6))]
+    table = mod.median_of(runs)
+    assert "| diffusion | pixels2 | DDIM-10 | 1 | after failure, N=10 | 4.60× | 4.50×, 4.80×, 4.60× |" in table
+    with pytest.raises(SystemExit, match="not in every run"):
+        mod.median_of([*runs, run("other", {"bare diffusion": 1.0})])
