@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,7 @@ def ablation(
     ray_address: str | None = None,
     common_noise: bool = False,
     shard: tuple[int, int] | None = None,
+    model_seeds: list[int] | None = None,
 ) -> dict:
     """The ablation report: every variant (``(name, method, overrides)``; the first is the reference) on the
     models under ``bench`` and the start states ``first_seed`` on (shard ``I/N`` of them with ``shard``), with
@@ -131,6 +133,10 @@ def ablation(
         raise ValueError("--shard needs --common-noise: without it an episode's noise depends on the episodes run "
                          "before it in its job, so shards would not give one run's episodes")  # fmt: skip
     preset = PRESETS[preset_name]
+    if model_seeds is not None:
+        if unknown := sorted(set(model_seeds) - set(preset.model_seeds)):
+            raise ValueError(f"--model-seeds: {unknown} not in preset {preset_name} ({list(preset.model_seeds)})")
+        preset = replace(preset, model_seeds=tuple(m for m in preset.model_seeds if m in model_seeds))
     every = list(range(first_seed, first_seed + episodes))
     half = (len(every) + 1) // 2
     # two jobs per variant and model (both workers help with one variant), each its half of the start states in
@@ -253,6 +259,9 @@ def main() -> None:
         help="evaluate only shard I of N (0-based) of the start states (needs --common-noise); "
         "benchmarks/merge_results.py joins the shards' --out files",
     )  # fmt: skip
+    p.add_argument(
+        "--model-seeds", nargs="+", type=int, default=None, help="only these of the preset's model seeds (default: all)"
+    )
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args()
     try:
@@ -269,6 +278,7 @@ def main() -> None:
             args.bench, preset_name, args.env, args.variant, variants, bench_record=bench, episodes=args.episodes,
             first_seed=args.first_seed, block=args.block, workers=args.workers, executor=args.executor,
             ray_address=args.ray_address, common_noise=args.common_noise, shard=args.shard,
+            model_seeds=args.model_seeds,
         )  # fmt: skip
     except ValueError as e:
         raise SystemExit(f"{e}" if "calibration record" not in str(e) else f"--calibration {cal_path}: {e}") from None
