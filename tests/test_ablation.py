@@ -70,7 +70,8 @@ def test_two_ablation_shards_merged_give_the_report_of_one_run(smoke_bench, tmp_
     variants = ["--variants", "paper=bgr", "often=interval:interval_steps=5"]
     common = ["--episodes", "4", "--common-noise", *variants]
     whole = tmp_path / "whole.json"
-    proc = subprocess.run(ablation_cmd(smoke_bench, *common, "--out", str(whole)), capture_output=True, text=True)
+    proc = subprocess.run(ablation_cmd(smoke_bench, *common, "--model-seeds", "0", "--out", str(whole)),
+                          capture_output=True, text=True)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     shards = []
     for i in (1, 0):
@@ -91,6 +92,8 @@ def test_two_ablation_shards_merged_give_the_report_of_one_run(smoke_bench, tmp_
     proc = subprocess.run(ablation_cmd(smoke_bench, "--episodes", "4", *variants, "--shard", "0/2"),
                           capture_output=True, text=True)  # fmt: skip
     assert proc.returncode != 0 and "--shard needs --common-noise" in proc.stderr
+    proc = subprocess.run(ablation_cmd(smoke_bench, *common, "--model-seeds", "5"), capture_output=True, text=True)
+    assert proc.returncode != 0 and "--model-seeds: [5] not in preset smoke" in proc.stderr
 
 
 @pytest.mark.slow
