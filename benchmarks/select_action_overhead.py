@@ -34,6 +34,7 @@ import io
 import json
 import os
 import platform
+import shlex
 import sys
 import tempfile
 import time
@@ -363,7 +364,7 @@ def main() -> None:
         args.out.mkdir(parents=True, exist_ok=True)
         machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                    "cpus": os.cpu_count(), "torch": torch.__version__, "threads": args.threads}  # fmt: skip
-        cmd = "OMP_NUM_THREADS=1 python benchmarks/select_action_overhead.py " + " ".join(sys.argv[1:])
+        cmd = "OMP_NUM_THREADS=1 python benchmarks/select_action_overhead.py " + shlex.join(sys.argv[1:])
         (args.out / "overhead.json").write_text(
             json.dumps({"command": cmd, "machine": machine, "seconds": time.time() - t0, "rows": rows}, indent=1)
         )
