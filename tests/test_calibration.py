@@ -1,5 +1,6 @@
 """Calibrating progress_ratio on successful rollouts, checked against the ProgressMonitor it configures."""
 
+import json
 import math
 
 import pytest
@@ -177,6 +178,23 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
     # P(Binomial(n, 0.1) = 0) <= 0.1 first at n = 22: the training-conditional rule needs 22 successes for j = 1
     assert pac["progress_ratio"] == 1.0 and "with confidence 0.9: it needs at least 22" in pac["reason"]
     assert few["per_rollout_min_ratio"] == [pytest.approx(min_progress_ratio(slow, 20, 2.0, RATE))]  # still kept
+
+
+def test_a_refused_calibration_is_written_but_said_loudly_with_what_to_try(tmp_path, capsys):
+    """calibrate's output on a refusal: the record (paper's ratio and the reason), no "evaluate with" line, and on
+    stderr what to try for that reason."""
+    from lerobot_bgr_tools.calibrate import write_record
+
+    why = "5 of 12 successful rollouts lost progress with confidence (score <= 0: cut at any ratio)"
+    lost = {"progress_ratio": 1.0, "n_rollouts": 12, "n_used": 0, "seeds": list(range(16)), "reason": why}
+    write_record(lost, tmp_path / "cal.json")
+    out, err = capsys.readouterr()
+    assert "evaluate with" not in out and "CALIBRATION REFUSED: 5 of 12" in err
+    assert "--policy.learn_from_failures=true" in err and "--k" in err and "--episodes" not in err
+    few = lost | {"reason": "3 successful rollouts cannot bound the false-trigger rate at 0.1: it needs at least 9"}
+    write_record(few, tmp_path / "cal2.json")
+    assert "more base rollouts (--episodes)" in capsys.readouterr().err
+    assert json.loads((tmp_path / "cal.json").read_text())["reason"] == lost["reason"]
 
 
 def test_benchmark_calibration_falls_back_to_the_quantile_rule_and_says_why():
