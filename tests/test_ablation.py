@@ -87,13 +87,14 @@ def test_two_ablation_shards_merged_give_the_report_of_one_run(smoke_bench, tmp_
     assert merged["episodes"] == one["episodes"] and merged["results"] == one["results"]
     assert merged["seeds"] == one["seeds"] == [300_000, 300_001, 300_002, 300_003]
     assert "| often |" in proc.stdout
-    proc = subprocess.run([*merge, str(shards[0]), str(shards[0])], capture_output=True, text=True)
-    assert proc.returncode != 0 and "need each of 0/2 .. 1/2 once" in proc.stderr
-    proc = subprocess.run(ablation_cmd(smoke_bench, "--episodes", "4", *variants, "--shard", "0/2"),
-                          capture_output=True, text=True)  # fmt: skip
-    assert proc.returncode != 0 and "--shard needs --common-noise" in proc.stderr
-    proc = subprocess.run(ablation_cmd(smoke_bench, *common, "--model-seeds", "5"), capture_output=True, text=True)
-    assert proc.returncode != 0 and "--model-seeds: [5] not in preset smoke" in proc.stderr
+    mod = load_ablation()  # the refusals, before any evaluation: in-process
+    with pytest.raises(SystemExit, match="need each of 0/2 .. 1/2 once"):
+        mod.merge_shards([json.loads(shards[0].read_text())] * 2)
+    ref = [mod.parse_variant(v) for v in variants[1:]]
+    with pytest.raises(ValueError, match="--shard needs --common-noise"):
+        mod.ablation(smoke_bench, "smoke", "bgr_point", "test", ref, bench_record={}, episodes=4, shard=(0, 2))
+    with pytest.raises(ValueError, match=r"--model-seeds: \[5\] not in preset smoke"):
+        mod.ablation(smoke_bench, "smoke", "bgr_point", "test", ref, bench_record={}, model_seeds=[5])
 
 
 @pytest.mark.slow
