@@ -175,6 +175,8 @@ def ablation(
                 jobs.append(job)
     log_line(f"{env}/{variant}: {', '.join(v[0] for v in variants)} on start states {seeds[0]}..{seeds[-1]}")
     t0 = time.time()
+    # before the run: the commit recorded is the code that ran, not whatever the checkout holds when it ends
+    record = provenance(preset_name, vars(preset), first_seed, episodes, block, common_noise=common_noise)
     done = run_jobs(jobs, workers, executor, ray_address)
     per_variant = {
         name: [
@@ -192,7 +194,7 @@ def ablation(
         "variants": {name: {"method": m, "overrides": o} for name, m, o in variants},
         "common_noise": common_noise,
         "seconds": round(time.time() - t0, 1),
-        "provenance": provenance(preset_name, vars(preset), first_seed, episodes, block, common_noise=common_noise),
+        "provenance": record,
     }
     if shard is not None:
         report["shard"] = list(shard)
