@@ -132,7 +132,7 @@ def calibration_record(
     ``monitor`` is the policy's :meth:`~lerobot_policy_bgr.bgr.modeling_bgr.BGRPolicy.monitor_kwargs`;
     ``judged``, one mask per episode (or None for every step), the steps the ``judge`` rule lets it trigger at.
     """
-    from lerobot_bgr.calibration import calibrate_progress_ratio, conformal_progress_ratio, rollout_scores
+    from lerobot_bgr.calibration import rollout_scores
 
     k, n_std, rate = monitor["k"], monitor["n_std"], _rate(monitor)
     record = {
@@ -146,23 +146,28 @@ def calibration_record(
     won = [o.success for o in outcomes]
     successes = [t for t, ok in zip(traces, won, strict=True) if ok]
     masks = None if judged is None else [m for m, ok in zip(judged, won, strict=True) if ok]
+    scores = rollout_scores(successes, k, n_std, rate, masks)
+    return record | rule_record(scores, target_rate=target_rate, quantile=quantile, margin=margin,
+                                confidence=confidence)  # fmt: skip
+
+
+def rule_record(scores, *, target_rate=None, quantile=0.0, margin=0.9, confidence=None) -> dict:
+    """The ratio the successful rollouts' ``scores`` give under the conformal rule at ``target_rate`` (or, with
+    None, the quantile rule), or the paper's 1 with the reason and the scores where the rule refuses."""
+    from lerobot_bgr.calibration import conformal_ratio_from_scores, quantile_ratio_from_scores
+
     try:
         if target_rate is not None:
-            cal = conformal_progress_ratio(
-                successes, k=k, n_std=n_std, expected_progress_per_step=rate, target_false_trigger_rate=target_rate,
-                margin=margin, judged=masks, confidence=confidence,
-            )  # fmt: skip
+            cal = conformal_ratio_from_scores(
+                scores, target_false_trigger_rate=target_rate, margin=margin, confidence=confidence
+            )
         else:
-            cal = calibrate_progress_ratio(
-                successes, k=k, n_std=n_std, expected_progress_per_step=rate, quantile=quantile, margin=margin,
-                judged=masks,
-            )  # fmt: skip
-        return record | cal.to_dict()
+            cal = quantile_ratio_from_scores(scores, quantile=quantile, margin=margin)
+        return cal.to_dict()
     except ValueError as err:
-        refused = {"progress_ratio": 1.0, "n_rollouts": len(successes), "n_used": 0, "reason": str(err)}
         # the scores that made the rule refuse, so that a refused calibration can be read (or redone by hand)
-        refused["per_rollout_min_ratio"] = rollout_scores(successes, k, n_std, rate, masks)
-        return record | refused
+        return {"progress_ratio": 1.0, "n_rollouts": len(scores), "n_used": 0, "reason": str(err),
+                "per_rollout_min_ratio": list(scores)}  # fmt: skip
 
 
 def _false_trigger_rate(text: str) -> float | None:

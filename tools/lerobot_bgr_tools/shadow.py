@@ -22,7 +22,6 @@ from pathlib import Path
 
 import torch
 
-from lerobot_bgr.calibration import conformal_ratio_from_scores, quantile_ratio_from_scores
 from lerobot_bgr.monitor import judge_mask
 from lerobot_bgr.rules import DEFAULT_FALSE_TRIGGER_RATE
 
@@ -129,7 +128,7 @@ def calibrate_from_shadow(
 ) -> dict:
     """Pick ``progress_ratio`` for the bgr checkpoint ``policy_path`` from the shadow run it logged to ``log`` and
     write the calibration record to ``out``; the log's thresholds must be this checkpoint's monitor's."""
-    from lerobot_bgr_tools.calibrate import write_record
+    from lerobot_bgr_tools.calibrate import rule_record, write_record
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
 
     policy = BGRPolicy.from_pretrained(policy_path)
@@ -164,15 +163,6 @@ def calibrate_from_shadow(
         "grasp_threshold": policy.config.action_space.grasp_threshold,
         "seeds": list(range(len(episodes))),  # the rollouts tried, as the other calibrations' records count them
     }
-    try:
-        if target_false_trigger_rate is not None:
-            cal = conformal_ratio_from_scores(
-                scores, target_false_trigger_rate=target_false_trigger_rate, margin=margin, confidence=confidence
-            )
-        else:
-            cal = quantile_ratio_from_scores(scores, quantile=quantile, margin=margin)
-        record |= cal.to_dict()
-    except ValueError as err:
-        record |= {"progress_ratio": 1.0, "n_rollouts": len(scores), "n_used": 0, "reason": str(err),
-                   "per_rollout_min_ratio": scores}  # fmt: skip
+    record |= rule_record(scores, target_rate=target_false_trigger_rate, quantile=quantile, margin=margin,
+                          confidence=confidence)  # fmt: skip
     return write_record(record, out)
