@@ -534,13 +534,7 @@ def test_a_run_trained_past_the_presets_steps_stands_in_only_with_its_checkpoint
 def test_overhead_medians_pair_each_setting_across_runs(tmp_path):
     """benchmarks/select_action_overhead.py --median-of: per setting, the median of the runs' own paired ratios,
     each run's beside it; runs of other setting lists are refused."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "select_action_overhead.py"
-    spec = importlib.util.spec_from_file_location("select_action_overhead", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from lerobot_bgr_tools.studies import select_action_overhead as mod
 
     def run(name, ratios):
         rows = [{"base": "diffusion", "obs": "pixels2", "sampler": "DDIM-10", "envs": 1, "setting": s, "x_bare": x}

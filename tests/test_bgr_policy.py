@@ -173,7 +173,10 @@ def test_calibrate_cli_writes_the_ratio_it_prints(ckpts, tmp_path, capsys):
     assert record["seeds"] == [5, 6, 7] and record["k"] == 8  # the point task's bgr look-back
     # random-weight policies never reach a goal in 10 steps: nothing to calibrate on, the paper's ratio stays
     assert record["base_success"] == 0 and record["progress_ratio"] == 1.0 and "no successful" in record["reason"]
-    assert "--policy.progress_ratio=1.000" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert printed.out.startswith("progress_ratio 1.000 (no successful rollouts") and str(out) in printed.out
+    # a refused calibration is not deployable: no "evaluate with" line, the refusal and what to try on stderr
+    assert "evaluate with" not in printed.out and "CALIBRATION REFUSED: no successful" in printed.err
 
 
 def test_calibrate_from_recorded_rollouts_reads_the_traces_a_live_run_records(ckpts, tmp_path):

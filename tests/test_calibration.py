@@ -183,7 +183,7 @@ def test_calibration_record_uses_successes_only_and_explains_a_fallback():
 def test_a_refused_calibration_is_written_but_said_loudly_with_what_to_try(tmp_path, capsys):
     """calibrate's output on a refusal: the record (paper's ratio and the reason), no "evaluate with" line, and on
     stderr what to try for that reason."""
-    from lerobot_bgr_tools.calibrate import write_record
+    from lerobot_bgr_tools.calibration_report import write_record
 
     why = "5 of 12 successful rollouts lost progress with confidence (score <= 0: cut at any ratio)"
     lost = {"progress_ratio": 1.0, "n_rollouts": 12, "n_used": 0, "seeds": list(range(16)), "reason": why}

@@ -29,3 +29,17 @@ def test_showcase_compares_the_methods_on_matched_start_states_with_a_figure(tmp
     assert all(e["steps"] <= 40 for eps in report["episodes"].values() for e in eps[0])
     assert (out / "showcase.png").stat().st_size > 10_000
     assert "| bgr_no_skew |" in res.stdout and "2 start states are a demonstration, not a result" in res.stdout
+
+
+def test_showcase_uses_the_calibration_committed_beside_its_checkpoints(tmp_path):
+    """The default bench's benchmark calibration is found beside its checkpoints; `paper` and a named file win."""
+    from lerobot_bgr_tools.showcase import calibration_path
+
+    strong = REPO / "benchmarks" / "checkpoints" / "strong"
+    found = calibration_path(strong, "bgr_caddy", 0, None)
+    assert found == strong / "models" / "bgr_caddy" / "seed0" / "calibration.json"
+    assert json.loads(found.read_text())["progress_ratio"] == pytest.approx(0.8108, abs=1e-4)  # the benchmark's
+    assert calibration_path(strong, "bgr_caddy", 0, "paper") is None
+    assert calibration_path(tmp_path, "bgr_caddy", 0, None) is None  # nothing beside: the paper's ratio 1
+    with pytest.raises(SystemExit, match="no such file"):
+        calibration_path(strong, "bgr_caddy", 0, str(tmp_path / "nowhere.json"))

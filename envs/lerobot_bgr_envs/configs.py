@@ -5,8 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+import gymnasium as gym
+from gymnasium.vector import AutoresetMode
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from lerobot_bgr_envs import CADDY_ID, FETCH_ID, OBJECTLIFT_ID, POINT_ID, SO101_ID
@@ -19,6 +22,9 @@ class _PluginEnv(EnvConfig):
     """What the plugin's EnvConfigs share: the package LeRobot imports, the gym id, and the common kwargs."""
 
     GYM_ID: ClassVar[str]
+
+    # a sub-env whose episode has ended replays its last step until lerobot-eval's next rollout (see create_envs)
+    freeze_finished: bool = True
 
     @property
     def package_name(self) -> str:
@@ -41,6 +47,26 @@ class _PluginEnv(EnvConfig):
             **self._task_kwargs(),
             "max_episode_steps": self.episode_length,
         }
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        """LeRobot's default vector env, each sub-env in LeRobot's ``FreezeAfterEpisodeEnd`` unless
+        ``freeze_finished=False``: ``lerobot-eval`` steps a batch until its last episode ends, and a sub-env that
+        succeeded early would otherwise go on simulating and rendering (and autoreset into an episode the rollout
+        discards). Frozen, it replays its terminal step at no cost; lerobot-eval's own reset thaws it."""
+        if not self.freeze_finished:
+            return super().create_envs(n_envs, use_async_envs)
+
+        def make_one() -> gym.Env:
+            import lerobot_bgr_envs  # noqa: F401  (registers the gym ids, also in a forkserver worker)
+
+            return gym.make(self.gym_id, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
+
+        factories = [freeze_after_episode_end(make_one) for _ in range(n_envs)]
+        if use_async_envs and n_envs > 1:
+            vec = gym.vector.AsyncVectorEnv(factories, autoreset_mode=AutoresetMode.SAME_STEP, context="forkserver")
+        else:
+            vec = gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.SAME_STEP)
+        return {self.type: {0: vec}}
 
 
 @EnvConfig.register_subclass("bgr_point")

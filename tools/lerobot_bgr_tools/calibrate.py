@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 from lerobot_bgr.rules import DEFAULT_FALSE_TRIGGER_RATE, JUDGE_RULES
+from lerobot_bgr_tools.calibration_report import write_record
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -324,46 +323,6 @@ def judge_record(policy) -> dict:
     """The judge rule's settings a calibration was made for (the record says what the ratio is valid with)."""
     space = policy.config.action_space
     return {"obstruction_lag": space.obstruction_lag, "grasp_threshold": space.grasp_threshold}
-
-
-def write_record(record: dict, out: Path) -> dict:
-    """Write a calibration ``record`` to ``out`` (JSON) and say what it chose and how to use it."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=1))
-    if "reason" in record:
-        why = record["reason"]
-    elif record.get("target_false_trigger_rate") is not None:  # conformal: quantile holds the certified bound
-        why = (f"split-conformal on {record['n_rollouts']} successful rollouts of {len(record['seeds'])}: a new "
-               f"successful attempt is cut with chance <= {record['quantile']:.3f}")  # fmt: skip
-    else:
-        why = f"set by {record['n_used']} of {record['n_rollouts']} successful rollouts of {len(record['seeds'])}"
-    print(f"progress_ratio {record['progress_ratio']:.3f} ({why}); wrote {out}")
-    if "reason" in record:  # not deployable: bundle --calibration refuses it
-        print(refusal_advice(record), file=sys.stderr)
-        return record
-    print(f"evaluate with: lerobot-eval --policy.type=bgr ... --policy.progress_ratio={record['progress_ratio']:.3f}")
-    return record
-
-
-def refusal_advice(record: dict) -> str:
-    """What to try when a calibration is refused, by what refused it (printed loudly; the record keeps the paper's
-    ratio 1 with the reason, and ``lerobot-bgr bundle --calibration`` refuses it unless told to)."""
-    reason = record["reason"]
-    tips = []
-    if "needs at least" in reason or "no successful" in reason:
-        tips.append("more base rollouts (--episodes), or a calibration set with more successes (the train variant)")
-    if "lost progress with confidence" in reason or "every successful rollout" in reason:
-        tips += [
-            "a better value head: more training steps or demos; `lerobot-bgr value-report --calibration` shows where "
-            "it loses progress in good episodes",
-            "a failure-aware head (`lerobot-bgr record-rollouts` + --policy.learn_from_failures=true)",
-            "a longer look-back (--k), which averages the value over more steps",
-            "a judge rule that leaves a failed grasp to the base (--judge before_grasp), if the losses are re-grasps",
-        ]
-    tips = tips or ["read the reason above; `lerobot-bgr value-report` shows what the value head does"]
-    return "CALIBRATION REFUSED: " + reason + "\nnot deployable as it is (bundle --calibration refuses it); try:\n" + (
-        "\n".join(f"  - {t}" for t in tips)
-    )
 
 
 def calibrate_from_rollouts(

@@ -128,7 +128,8 @@ def calibrate_from_shadow(
 ) -> dict:
     """Pick ``progress_ratio`` for the bgr checkpoint ``policy_path`` from the shadow run it logged to ``log`` and
     write the calibration record to ``out``; the log's thresholds must be this checkpoint's monitor's."""
-    from lerobot_bgr_tools.calibrate import rule_record, write_record
+    from lerobot_bgr_tools.calibrate import rule_record
+    from lerobot_bgr_tools.calibration_report import write_record
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
 
     policy = BGRPolicy.from_pretrained(policy_path)

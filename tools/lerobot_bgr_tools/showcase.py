@@ -31,10 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bench",
         type=Path,
-        default=Path("benchmarks/checkpoints/quick"),
-        help="a benchmark directory with models/<env>/seed<m>/ (default: the committed quick checkpoints)",
+        default=Path("benchmarks/checkpoints/strong"),
+        help="a benchmark directory with models/<env>/seed<m>/ (default: the committed strong CaddyGrasp base)",
     )
-    parser.add_argument("--preset", default="quick", choices=sorted(PRESETS), help="the preset they were trained with")
+    parser.add_argument(
+        "--preset", default="strong_40k", choices=sorted(PRESETS), help="the preset they were trained with"
+    )
     parser.add_argument("--env", default="bgr_caddy", help="env type (default: CaddyGrasp)")
     parser.add_argument("--variant", default="test", help="task variant (default: test, the hidden change)")
     parser.add_argument("--model-seed", type=int, default=0)
@@ -42,9 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first-seed", type=int, default=SHOWCASE_SEED, help="first start state of the block")
     parser.add_argument(
         "--calibration",
-        type=Path,
         default=None,
-        help="a `lerobot-bgr calibrate` record whose progress_ratio bgr uses (default: the paper's ratio 1)",
+        help="a `lerobot-bgr calibrate` record whose progress_ratio bgr uses (default: the one committed beside the "
+        "checkpoints, <bench>/models/<env>/seed<m>/calibration.json, if there is one); `paper`: the paper's ratio 1",
     )
     parser.add_argument("--horizon", type=int, default=None, help="policy steps per episode (default: the task's)")
     parser.add_argument("--workers", type=int, default=2)
@@ -162,10 +164,23 @@ def plot_showcase(report: dict, traces: list[dict], path: Path) -> Path:
     return path
 
 
+def calibration_path(bench: Path, env: str, model_seed: int, given: str | None) -> Path | None:
+    """The calibration record the showcase uses: ``given``, else the one committed beside the checkpoints (the
+    benchmark's own calibration of that model seed), else none (the paper's ratio 1); ``given="paper"``: none."""
+    if given == "paper":
+        return None
+    if given is not None:
+        if not Path(given).is_file():
+            raise SystemExit(f"--calibration {given}: no such file (a `lerobot-bgr calibrate` record, or `paper`)")
+        return Path(given)
+    beside = bench / "models" / env / f"seed{model_seed}" / "calibration.json"
+    return beside if beside.is_file() else None
+
+
 def run(args: argparse.Namespace) -> dict:
-    ratio = None
-    if args.calibration is not None:
-        ratio = float(json.loads(args.calibration.read_text())["progress_ratio"])
+    record = calibration_path(args.bench, args.env, args.model_seed, args.calibration)
+    ratio = None if record is None else float(json.loads(record.read_text())["progress_ratio"])
+    print(f"bgr's progress_ratio: {'1 (the paper)' if ratio is None else f'{ratio:.3f} from {record}'}")
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     return showcase(args.bench, args.preset, args.env, args.variant, seeds, args.model_seed, ratio, args.workers,
                     args.out, args.horizon)  # fmt: skip
