@@ -86,7 +86,8 @@ def showcase(
              for o in done[(variant, m, model_seed, part)][0]]]
         for m in METHODS
     }  # fmt: skip
-    traces = [r for part in (0, 1) for r in (done.get((variant, "bgr", model_seed, part), (None, None))[1] or [])]
+    # one episode's trace: env 0 of the first bgr job, the block's first start state (each job has its own env 0)
+    traces = done.get((variant, "bgr", model_seed, 0), (None, None))[1] or []
     report = {
         "bench": str(bench), "preset": preset_name, "env": f"{env}/{variant}", "model_seed": model_seed,
         "seeds": list(seeds), "common_noise": True, "progress_ratio": progress_ratio,
@@ -154,7 +155,7 @@ def plot_showcase(report: dict, traces: list[dict], path: Path) -> Path:
     grid.invert_yaxis()
     env0 = [StepRecord.from_dict(r) for r in traces if r.get("env_index") == 0]
     if env0:
-        plot_trace(trace, env0, "one bgr episode: red = trigger, blue = recovering")
+        plot_trace(trace, env0, f"bgr, start state {seeds[0]}: red = trigger, blue = recovering")
     else:
         trace.set_axis_off()
     fig.suptitle(f"{report['env']}: base vs BGR on matched start states and noise", fontsize=11)
