@@ -227,6 +227,15 @@ PRESETS = {
     "strong_paper_chunks": replace(
         _STRONG, base_args=_chunking(_FRANKA_STATE_BASE, horizon=24, n_action_steps=16)
     ),
+    # bases worth wrapping on the peer envs: strong's sizes (500 demos, a 20k-step resumable base, the gate before
+    # any BGR number, 64 start states) on SO-101 and Fetch, one model seed, and the default false-trigger rate
+    # (0.1) for the calibration, not strong's pre-registered 0.2
+    "strong_peers": replace(
+        _STRONG,
+        tasks={"bgr_so101": ("train", "test"), "bgr_fetch": ("train", "test")},
+        model_seeds=(0,),
+        calibration_target_rate=DEFAULT_FALSE_TRIGGER_RATE,
+    ),
     # the strong preset's plumbing in minutes (a CI test): a few demos, a few steps with a resume, short episodes
     "smoke_strong": replace(
         _FRANKA,
