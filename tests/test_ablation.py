@@ -47,14 +47,10 @@ def test_the_calibrated_ratio_comes_from_a_benchmark_or_a_calibrate_record():
 
 
 @pytest.fixture(scope="module")
-def smoke_bench(tmp_path_factory):
-    """A benchmark's models/ layout for the smoke preset on PointGoals, without its evaluation."""
-    from lerobot_bgr_tools.benchmark_presets import PRESETS
-    from lerobot_bgr_tools.benchmark_training import collect_demos, train_models
-
-    bench = tmp_path_factory.mktemp("bench")
-    train_models(PRESETS["smoke"], "bgr_point", collect_demos(PRESETS["smoke"], "bgr_point", bench / "data"), bench)
-    return bench
+def smoke_bench(smoke_point_bench):
+    """A benchmark's models/ layout for the smoke preset on PointGoals, without its evaluation (the run's shared
+    smoke models: ablation.py only reads a --bench)."""
+    return smoke_point_bench
 
 
 def ablation_cmd(bench, *flags):

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from conftest import copy_smoke_models
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -410,10 +411,12 @@ def test_model_seeds_flag_keeps_part_of_a_preset_and_names_a_seed_it_lacks():
 
 
 @pytest.mark.slow
-def test_gate_only_stops_after_the_gate_with_no_bgr_number(tmp_path):
+def test_gate_only_stops_after_the_gate_with_no_bgr_number(tmp_path, smoke_point_bench):
     from lerobot_bgr_tools.cli import main
 
-    assert main(["benchmark", "--preset", "smoke", "--output", str(tmp_path), "--gate-only"]) == 0
+    copy_smoke_models(smoke_point_bench, tmp_path)  # trained once per test run
+    data = str(smoke_point_bench / "data")
+    assert main(["benchmark", "--preset", "smoke", "--output", str(tmp_path), "--data-root", data, "--gate-only"]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
     (gate,) = results["gate"]["bgr_point"].values()
     assert gate["variants"]["test"]["train_episodes"] == 2 and "passed" in gate
@@ -460,10 +463,9 @@ def test_shards_without_common_noise_are_refused_before_any_work(tmp_path):
 
 
 @pytest.mark.slow
-def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path):
+def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path, smoke_point_bench):
     """``--shard 0/2`` and ``--shard 1/2`` (each its own output, the same demos and models), merged by
     merge_results, equal a one-process run field for field in ``episodes`` and in every summary."""
-    import shutil
     from dataclasses import replace
 
     from lerobot_bgr_tools.benchmark import benchmark
@@ -471,14 +473,13 @@ def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path):
     from lerobot_bgr_tools.studies.merge_results import merge
 
     preset = replace(PRESETS["smoke"], episodes=4)  # two evaluation batches of 2
-    whole = benchmark(preset, tmp_path / "whole", preset_name="smoke", workers=1)
+    data = smoke_point_bench / "data"  # the demos and models trained once per test run
+    whole = benchmark(preset, copy_smoke_models(smoke_point_bench, tmp_path / "whole"), preset_name="smoke",
+                      workers=1, data_root=data)  # fmt: skip
     shards = []
     for i in (1, 0):  # in either order
-        out = tmp_path / f"shard{i}"
-        out.mkdir()
-        shutil.copytree(tmp_path / "whole" / "models", out / "models")  # trained once, reused
-        shards.append(benchmark(preset, out, preset_name="smoke", workers=1, data_root=tmp_path / "whole" / "data",
-                                shard=(i, 2)))  # fmt: skip
+        out = copy_smoke_models(smoke_point_bench, tmp_path / f"shard{i}")
+        shards.append(benchmark(preset, out, preset_name="smoke", workers=1, data_root=data, shard=(i, 2)))
     assert {len(s["episodes"]["bgr_point/test"]["base"][0]) for s in shards} == {2}
     merged = merge(shards)
     assert merged["episodes"] == whole["episodes"]
@@ -489,10 +490,9 @@ def test_two_shards_merged_give_the_episodes_of_one_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_ray_executor_gives_the_episodes_of_a_local_run(tmp_path):
+def test_the_ray_executor_gives_the_episodes_of_a_local_run(tmp_path, smoke_point_bench):
     """``--executor ray`` (a local Ray of 2 CPUs; the ``ray`` extra, which CI installs): the same jobs as Ray tasks
     give the local pool's episodes field for field."""
-    import shutil
     from dataclasses import replace
 
     import ray  # noqa: F401  (the extra is installed wherever this suite runs: no skip)
@@ -501,13 +501,35 @@ def test_the_ray_executor_gives_the_episodes_of_a_local_run(tmp_path):
     from lerobot_bgr_tools.benchmark_presets import PRESETS
 
     preset = replace(PRESETS["smoke"], episodes=4)
-    local = benchmark(preset, tmp_path / "local", preset_name="smoke", workers=2)
-    (tmp_path / "ray").mkdir()
-    shutil.copytree(tmp_path / "local" / "models", tmp_path / "ray" / "models")
-    on_ray = benchmark(preset, tmp_path / "ray", preset_name="smoke", workers=2, executor="ray",
-                       data_root=tmp_path / "local" / "data")  # fmt: skip
+    data = smoke_point_bench / "data"  # the demos and models trained once per test run
+    local = benchmark(preset, copy_smoke_models(smoke_point_bench, tmp_path / "local"), preset_name="smoke",
+                      workers=2, data_root=data)  # fmt: skip
+    on_ray = benchmark(preset, copy_smoke_models(smoke_point_bench, tmp_path / "ray"), preset_name="smoke",
+                       workers=2, executor="ray", data_root=data)  # fmt: skip
     assert on_ray["episodes"] == local["episodes"] and on_ray["calibration"] == local["calibration"]
     assert on_ray["gate"] == local["gate"]
+
+
+@pytest.mark.slow
+def test_a_local_ray_runs_its_jobs_at_the_local_pools_priority():
+    """Ray's workers default to nice 15, which starves them beside any other job; the local Ray that
+    ``--executor ray`` starts runs them at nice 0, as the local process pool."""
+    import os
+    from dataclasses import dataclass
+
+    from lerobot_bgr_tools.benchmark_jobs import run_jobs_ray
+
+    @dataclass
+    class NiceJob:  # the parts of an EvalJob that run_jobs_ray reads
+        key: int
+        method: str = "base"
+        env_type: str = "bgr_point"
+        eval_seeds: tuple = (0,)
+
+        def __call__(self):
+            return os.nice(0)
+
+    assert set(run_jobs_ray([NiceJob(0), NiceJob(1)], workers=2).values()) == {os.nice(0)}
 
 
 def test_a_run_trained_past_the_presets_steps_stands_in_only_with_its_checkpoint_at_those_steps(tmp_path):

@@ -115,7 +115,10 @@ def run_jobs_ray(jobs: list[EvalJob], workers: int, address: str | None = None) 
     env_vars.setdefault("OMP_NUM_THREADS", "1")
     started = not ray.is_initialized()
     if started:
-        kwargs = {"address": address} if address else {"num_cpus": workers}
+        # a local Ray runs its workers at the local pool's priority: Ray's default (nice 15) starves them beside
+        # any other job on the machine (the Ray test beside a training run and a benchmark: 1320 s, its Ray workers idle)
+        local = {"num_cpus": workers, "_system_config": {"worker_niceness": 0}}
+        kwargs = {"address": address} if address else local
         ray.init(runtime_env={"env_vars": env_vars}, include_dashboard=False, log_to_driver=False, **kwargs)
     try:
         run = ray.remote(num_cpus=1)(lambda job: job())
