@@ -116,7 +116,7 @@ def run_jobs_ray(jobs: list[EvalJob], workers: int, address: str | None = None) 
     started = not ray.is_initialized()
     if started:
         # a local Ray runs its workers at the local pool's priority: Ray's default (nice 15) starves them beside
-        # any other job on the machine (the Ray test beside a training run and a benchmark: 1320 s, its Ray workers idle)
+        # any other job on the machine (the Ray test beside a training run and a benchmark: 1320 s, workers idle)
         local = {"num_cpus": workers, "_system_config": {"worker_niceness": 0}}
         kwargs = {"address": address} if address else local
         ray.init(runtime_env={"env_vars": env_vars}, include_dashboard=False, log_to_driver=False, **kwargs)
