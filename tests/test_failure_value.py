@@ -178,15 +178,16 @@ def test_lerobot_train_learns_from_failures_and_the_checkpoint_reloads(dataset, 
 
 @pytest.mark.slow
 def test_record_rollouts_keeps_failures_and_merges_with_the_demos(tmp_path):
-    from lerobot_bgr_tools.cli import main
-
     demos = tmp_path / "demos"
     record_point_demos(demos, episodes=6)
     base = make_checkpoint(tiny_diffusion_config(), demos, tmp_path / "base")  # untrained: it mostly fails
     value = make_checkpoint(point_value_config(), demos, tmp_path / "value")
     argv = ["record-rollouts", "--base", str(base), "--value", str(value), "--env", "bgr_point", "--out",
             str(tmp_path / "out"), "--episodes", "3", "--horizon", "12", "--merge-with", str(demos)]  # fmt: skip
-    assert main(argv) == 0
+    # as a user runs it: its own process, where no LeRobot policy type is registered until the tool does it
+    res = subprocess.run([sys.executable, "-m", "lerobot_bgr_tools.cli", *argv], capture_output=True, text=True,
+                         timeout=600, env=os.environ | {"OMP_NUM_THREADS": "1"})  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
     import json
 
     record = json.loads((tmp_path / "out" / "outcomes.json").read_text())

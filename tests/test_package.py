@@ -134,6 +134,20 @@ def test_nothing_imports_from_tests_or_edits_sys_path():
     assert not offenders, offenders
 
 
+def test_tools_read_checkpoint_configs_with_the_policy_types_registered():
+    """A ``lerobot-bgr`` tool is its own process: ``PreTrainedConfig.from_pretrained`` there knows no policy type
+    until ``lerobot.policies`` is imported (``record-rollouts`` failed so on a diffusion checkpoint). The tools
+    read configs through ``factory.policy_config``, which registers them first."""
+    tools = REPO / "tools"
+    direct = [str(p.relative_to(REPO)) for p in SOURCES if tools in p.parents and p.name != "factory.py"
+              and "PreTrainedConfig.from_pretrained(" in p.read_text()]  # fmt: skip
+    assert not direct, direct
+    ckpt = REPO / "benchmarks/checkpoints/quick/models/bgr_caddy/seed0/base/checkpoints/last/pretrained_model"
+    code = f"from lerobot_bgr_tools.factory import policy_config; print(policy_config({str(ckpt)!r}).type)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and res.stdout.split()[-1] == "diffusion", res.stderr[-2000:]
+
+
 def test_core_does_not_import_lerobot_or_robosuite(tmp_path):
     res = run_py(
         "import sys, lerobot_bgr, lerobot_bgr.synthetic\nprint(sorted(m for m in sys.modules if m.split('.')[0] "

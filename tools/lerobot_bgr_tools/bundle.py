@@ -75,8 +75,7 @@ def bundle(
 ) -> Path:
     """Build the bgr policy over ``base`` and ``value`` (their own features), save it to ``out`` and, given a
     repo id, push it there (LeRobot's ``push_to_hub``: the files of ``save_pretrained``)."""
-    from lerobot.configs.policies import PreTrainedConfig
-
+    from lerobot_bgr_tools.factory import policy_config
     from lerobot_policy_bgr.bgr.configuration_bgr import make_bgr_config
     from lerobot_policy_bgr.bgr.modeling_bgr import BGRPolicy
     from lerobot_policy_bgr.checkpoint_safety import local_checkpoint
@@ -84,7 +83,7 @@ def bundle(
     if out.exists() and any(out.iterdir()):
         raise SystemExit(f"--out {out} exists and is not empty")
     base, value = local_checkpoint(base), local_checkpoint(value)
-    base_cfg, value_cfg = PreTrainedConfig.from_pretrained(base), PreTrainedConfig.from_pretrained(value)
+    base_cfg, value_cfg = policy_config(base), policy_config(value)
     inputs = {**value_cfg.input_features, **base_cfg.input_features}
     overrides = overrides or {}
     space = {"type": action_space, **overrides.pop("action_space", {})}

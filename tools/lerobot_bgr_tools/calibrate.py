@@ -276,16 +276,15 @@ def calibrate(
     With a ``judge`` rule (beyond the paper) each rollout is scored only where that rule lets the monitor
     trigger, from the grasp and lag signals the step loop recorded at each step."""
     import torch
-    from lerobot.configs.policies import PreTrainedConfig
 
     from lerobot_bgr_envs.tasks import TASKS
     from lerobot_bgr_tools.evaluate import evaluate
-    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn, trained_obs
+    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn, policy_config, trained_obs
 
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     torch.set_num_threads(1)
-    base_cfg = PreTrainedConfig.from_pretrained(base)
+    base_cfg = policy_config(base)
     obs = trained_obs(base_cfg)  # the observation the base was trained on
     monitor = {name: v for name, v in (("k", k), ("n_std", n_std)) if v is not None}
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
@@ -347,10 +346,8 @@ def calibrate_from_rollouts(
     the observations it reads online, so the traces are those a live calibration would record. Rollouts on
     another env or variant are refused (on ``test`` they would show the monitor the perturbation it is judged
     on)."""
-    from lerobot.configs.policies import PreTrainedConfig
-
     from lerobot_bgr.step_loop import attempt_signals
-    from lerobot_bgr_tools.factory import make_bgr_policy, trained_obs
+    from lerobot_bgr_tools.factory import make_bgr_policy, policy_config, trained_obs
     from lerobot_bgr_tools.rollouts import episode_arrays, load_rollouts, rollout_traces
 
     dataset, outcomes = load_rollouts(Path(rollouts))
@@ -358,7 +355,7 @@ def calibrate_from_rollouts(
         raise ValueError(
             f"{rollouts} holds rollouts on {outcomes.get('env')}/{outcomes.get('variant')}: calibrate on {env}/train"
         )
-    obs = trained_obs(PreTrainedConfig.from_pretrained(base))
+    obs = trained_obs(policy_config(base))
     monitor = {name: v for name, v in (("k", k), ("n_std", n_std)) if v is not None}
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
         policy, _, _ = make_bgr_policy(

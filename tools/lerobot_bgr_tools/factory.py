@@ -13,6 +13,19 @@ from lerobot_bgr_envs.entry_points import load_object
 from lerobot_bgr_envs.tasks import TASKS
 
 
+def policy_config(path):
+    """A checkpoint's ``PreTrainedConfig`` (local dir or hub id), with LeRobot's policy types and ours registered
+    first: they register when ``lerobot.policies`` is imported, which LeRobot's CLIs do and ``lerobot-bgr`` tools
+    need not have done, and ``from_pretrained`` then refuses every type ("Policy type 'diffusion' ... is not
+    registered. Available policy types: {}")."""
+    import lerobot.policies  # noqa: F401  (registers LeRobot's policy configs)
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import lerobot_policy_bgr  # noqa: F401  (registers bgr and bgr_value)
+
+    return PreTrainedConfig.from_pretrained(path)
+
+
 def trained_obs(config) -> dict:
     """The observation a policy was trained on, read off its input features, as env keywords."""
     from lerobot.configs.types import FeatureType

@@ -61,13 +61,12 @@ def record_rollouts(
     ``out / "demos_and_rollouts"`` (:func:`merge_demos_and_rollouts`). Returns (and writes to
     ``out / "outcomes.json"``) the seeds and which succeeded."""
     import torch
-    from lerobot.configs.policies import PreTrainedConfig
 
     from lerobot_bgr_envs.recording import dataset_features, write_episodes
     from lerobot_bgr_envs.tasks import TASKS
     from lerobot_bgr_tools.collect import quiet_datasets
     from lerobot_bgr_tools.evaluate import evaluate
-    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn, trained_obs
+    from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn, policy_config, trained_obs
 
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
@@ -77,7 +76,7 @@ def record_rollouts(
         raise FileNotFoundError(f"--merge-with {merge_with} is not a LeRobot dataset root (no meta/info.json)")
     torch.set_num_threads(1)
     quiet_datasets()
-    obs = trained_obs(PreTrainedConfig.from_pretrained(base))
+    obs = trained_obs(policy_config(base))
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
         policy, pre, post = make_bgr_policy(env, variant, base, value, "base", **obs)
     make_env = make_env_fn(env, variant, **obs)

@@ -31,12 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _load_base(path: str, device: str):
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
 
+    from lerobot_bgr_tools.factory import policy_config
     from lerobot_policy_bgr.bgr.subpolicies import load_sub_policy
 
-    config = PreTrainedConfig.from_pretrained(path)
+    config = policy_config(path)
     config.device = device
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
         return load_sub_policy(path, config, get_policy_class(config.type), "base", device)

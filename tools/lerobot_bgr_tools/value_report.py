@@ -67,13 +67,13 @@ def check_checkpoint(path: Path) -> None:
 
 def load_value_head(path: Path, device: str = "cpu"):
     """The head and its saved preprocessor (its own normalisation stats)."""
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_bgr_tools.factory import policy_config
     from lerobot_policy_bgr.bgr_value.modeling_bgr_value import BGRValuePolicy
 
     check_checkpoint(path)
-    cfg = PreTrainedConfig.from_pretrained(path)
+    cfg = policy_config(path)
     if cfg.type != "bgr_value":
         raise ValueError(f"{path} holds a {cfg.type!r} policy, not a bgr_value head")
     cfg.device = device

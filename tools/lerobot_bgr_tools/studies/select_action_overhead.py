@@ -213,8 +213,9 @@ def build(tmp: Path, obs: str, scheduler: str, value_overrides: dict, base_type:
 
 
 def run(args) -> list[dict]:
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    from lerobot_bgr_tools.factory import policy_config
 
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
@@ -227,7 +228,7 @@ def run(args) -> list[dict]:
                 for scheduler in args.schedulers:
                     steps = args.steps if scheduler == "DDIM" else max(8, args.steps // 2)
                     base, _ = build(tmp, obs, scheduler, {}, base_type)
-                    bcfg = PreTrainedConfig.from_pretrained(base)
+                    bcfg = policy_config(base)
                     with contextlib.redirect_stdout(io.StringIO()):  # transformers' load report
                         bare = get_policy_class(bcfg.type).from_pretrained(base, config=bcfg)
                     bare_pre, bare_post = make_pre_post_processors(bcfg, pretrained_path=str(base))
