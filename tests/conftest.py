@@ -26,7 +26,7 @@ def gaussian_bins(centre_progress, std_bins: float = 1.5, num_bins: int = 50) ->
 def smoke_point_bench(tmp_path_factory, worker_id):
     """The smoke preset's PointGoals demos and trained models (``data/``, ``models/``), made once per test run
     and shared by the xdist workers under a file lock: the benchmark and ablation tests that only need *some*
-    trained smoke models copy these instead of each training their own (four lerobot-train pairs saved in CI).
+    trained smoke models copy these instead of each training their own (one training where there were four).
     Read-only: copy ``models/`` into a test's own output before running a benchmark there."""
     from filelock import FileLock
 
