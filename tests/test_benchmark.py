@@ -57,8 +57,7 @@ def test_every_preset_names_variants_its_envs_accept():
 
 
 def test_tasks_flag_runs_part_of_a_preset_and_names_a_task_it_lacks():
-    from lerobot_bgr_tools.benchmark import select_tasks
-    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.benchmark_presets import PRESETS, select_tasks
 
     peers = PRESETS["quick_peers"]
     assert select_tasks(peers, ["bgr_fetch"]).tasks == {"bgr_fetch": ("train", "test")}
@@ -231,7 +230,8 @@ def test_smoke_benchmark_writes_results_table_and_figures(tmp_path, monkeypatch,
             assert (run / "checkpoints" / "000003").is_dir() and trained_step(run) == 6
     if preset == "smoke":
         # the same run (demos and models reused) evaluated in one process: parallel workers change nothing
-        assert main(["benchmark", "--preset", preset, "--output", str(tmp_path), "--workers", "1"]) == 0
+        # (--no-resume: rerun every evaluation rather than reuse the first run's kept ones)
+        assert main(["benchmark", "--preset", preset, "--output", str(tmp_path), "--workers", "1", "--no-resume"]) == 0
         assert json.loads((tmp_path / "results.json").read_text())["episodes"] == results["episodes"]
 
 
@@ -259,15 +259,76 @@ def test_base_steps_can_differ_per_task(tmp_path, monkeypatch, env_type, steps):
         trained.append((policy_type, n_steps))
         return out
 
-    def fake_run_jobs(jobs, workers, executor="local", address=None):
+    def fake_run_jobs(*args, **kwargs):
         raise Evaluating
 
     monkeypatch.setattr(lerobot_bgr_tools.collect, "collect", lambda request: None)
     monkeypatch.setattr(benchmark_training, "train_policy", fake_train)
     monkeypatch.setattr(benchmark_jobs, "run_jobs", fake_run_jobs)
     with pytest.raises(Evaluating):
-        benchmark.benchmark(preset, tmp_path)
+        benchmark.benchmark(preset, tmp_path, resume=False)  # (no checkpoints to fingerprint for a job cache)
     assert trained == [("diffusion", steps), ("bgr_value", preset.value_steps)]
+
+
+@pytest.mark.parametrize("gate_episodes", [2, 0])
+def test_adversarial_objects_replace_the_built_in_split_in_the_gate_and_the_evaluation(
+    tmp_path, monkeypatch, gate_episodes
+):
+    """``--adversarial-objects`` (select-adversarial's file): SimObjectLift's adversarial jobs, the gate's and the
+    evaluation's, build their envs with its objects; every other job keeps its split."""
+    from dataclasses import replace
+
+    import lerobot_bgr_tools.collect
+    from lerobot_bgr_envs.objects import candidate_pool
+    from lerobot_bgr_tools import benchmark, benchmark_jobs, benchmark_training
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.factory import make_env_fn
+
+    ids = [o.id for o in candidate_pool(3)[1:]]
+    sel = tmp_path / "adversarial.json"
+    sel.write_text(json.dumps({"base": "some/base", "selected": ids, "success": {}}))
+    preset = replace(PRESETS["smoke_franka"], tasks={"bgr_objectlift": ("train", "adversarial")},
+                     calibration_episodes=0, gate_episodes=gate_episodes)  # fmt: skip
+    seen = []
+
+    class Evaluating(Exception):
+        pass
+
+    def fake_run_jobs(jobs, *args, **kwargs):
+        seen.extend(jobs)
+        raise Evaluating
+
+    monkeypatch.setattr(lerobot_bgr_tools.collect, "collect", lambda request: None)
+    monkeypatch.setattr(benchmark_training, "train_policy", lambda *a, **kw: a[2])
+    monkeypatch.setattr(benchmark_jobs, "run_jobs", fake_run_jobs)
+    with pytest.raises(Evaluating):
+        benchmark.benchmark(preset, tmp_path / "out", resume=False, adversarial_objects=sel)
+    assert {j.variant for j in seen} == {"train", "adversarial"} and len(seen) == (2 if gate_episodes else 8)
+    for job in seen:
+        assert job.env_fields == ({"objects": ids} if job.variant == "adversarial" else {})
+    env = make_env_fn("bgr_objectlift", "adversarial", **seen[-1].env_fields)()
+    try:
+        assert [o.id for o in env.objects] == ids
+    finally:
+        env.close()
+
+
+def test_adversarial_objects_are_checked_before_any_work(tmp_path):
+    from lerobot_bgr_tools.benchmark import benchmark
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+
+    sel = tmp_path / "sel.json"
+    sel.write_text(json.dumps({"selected": ["pool001_nosuchshape"]}))
+    with pytest.raises(SystemExit, match="--adversarial-objects: .*unknown SimObjectLift object id"):
+        benchmark(PRESETS["smoke_franka"], tmp_path / "out", adversarial_objects=sel)
+    sel.write_text(json.dumps({"success": {}}))
+    with pytest.raises(SystemExit, match="no 'selected' list"):
+        benchmark(PRESETS["smoke_franka"], tmp_path / "out", adversarial_objects=sel)
+    with pytest.raises(SystemExit, match="cannot read"):
+        benchmark(PRESETS["smoke_franka"], tmp_path / "out", adversarial_objects=tmp_path / "missing.json")
+    with pytest.raises(SystemExit, match="evaluates no bgr_objectlift adversarial variant"):
+        benchmark(PRESETS["smoke"], tmp_path / "out", adversarial_objects=sel)
+    assert not (tmp_path / "out").exists()
 
 
 def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
@@ -400,8 +461,7 @@ def test_a_stopped_training_resumes_from_its_last_checkpoint(tmp_path):
 
 
 def test_model_seeds_flag_keeps_part_of_a_preset_and_names_a_seed_it_lacks():
-    from lerobot_bgr_tools.benchmark import select_model_seeds
-    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.benchmark_presets import PRESETS, select_model_seeds
 
     strong = PRESETS["strong"]
     assert select_model_seeds(strong, [1]).model_seeds == (1,)

@@ -198,7 +198,7 @@ def test_a_refused_calibration_is_written_but_said_loudly_with_what_to_try(tmp_p
 
 
 def test_benchmark_calibration_falls_back_to_the_quantile_rule_and_says_why():
-    from lerobot_bgr_tools.benchmark import benchmark_calibration
+    from lerobot_bgr_tools.benchmark_base import benchmark_calibration
     from lerobot_bgr_tools.evaluate import EpisodeOutcome
 
     fast, slow = rollout([0.8] * 100), rollout([0.5] * 150)

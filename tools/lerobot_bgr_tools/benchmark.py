@@ -9,15 +9,16 @@ otherwise.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
+from lerobot_bgr_tools.benchmark_base import calibrate_models, expert_mean_length, gate_models
 from lerobot_bgr_tools.benchmark_jobs import EvalJob, JobRunner, parse_shard, shard_seeds
-from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS, Preset
+from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS, Preset, select_model_seeds, select_tasks
 from lerobot_bgr_tools.benchmark_training import collect_demos, log_line, train_models
+from lerobot_bgr_tools.job_cache import JobCache
+from lerobot_bgr_tools.select_adversarial import read_selection
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -104,143 +105,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "'lerobot-bgr[ray]'; a local Ray of --workers CPUs unless --ray-address names a cluster)",
     )
     parser.add_argument("--ray-address", default=None, help="a Ray cluster's address (with --executor ray)")
-
-
-def _calibrate(env_type: str, models: dict, preset: Preset, first_seed: int, horizon: int, runner: JobRunner) -> dict:
-    """Per model seed: ``progress_ratio`` from successful base rollouts on ``train`` (lerobot_bgr.calibration).
-
-    The rollouts use their own start states (``first_seed`` on), not the evaluation's. Where no base rollout
-    succeeds there is nothing to calibrate on and the paper's ratio (1) stays, with the reason recorded.
-    """
-    seeds = list(range(first_seed, first_seed + preset.calibration_episodes))
-    half = (len(seeds) + 1) // 2  # two jobs per model, so both workers help with one model seed
-    parts = [p for p in (seeds[:half], seeds[half:]) if p]
-    jobs = [
-        EvalJob(env_type, "train", "base", seed, *models[seed], preset, part, horizon, {"record_values": True}, i)
-        for seed in preset.model_seeds
-        for i, part in enumerate(parts)
-    ]
-    done = runner(jobs)
-    judge = preset.bgr_args.get("judge", "always")
-    out = {}
-    for seed in models:
-        outcomes, traces, judged = [], [], []
-        for i in range(len(parts)):
-            o, (t, monitor, m) = done[("train", "base", seed, i)]  # monitor: as bgr will run it on this model
-            outcomes += o
-            traces += t
-            judged += m
-        record = benchmark_calibration(outcomes, traces, monitor, preset.calibration_target_rate, judged, judge)
-        if "reason" in record:  # neither rule could set a ratio
-            rule = f"the paper's: {record['reason']}"
-        elif record.get("target_false_trigger_rate") is not None:
-            rule = f"conformal, false-trigger rate <= {record['quantile']:.3f}"
-        else:
-            rule = "quantile-0 rule" + (f"; conformal refused: {c}" if (c := record.get("conformal_refused")) else "")
-        log_line(
-            f"{env_type} model {seed}: progress_ratio {record['progress_ratio']:.3f} ({rule}), from "
-            f"{record['n_rollouts']} successful base rollouts on train ({len(seeds)} tried)"
-        )
-        out[seed] = record
-    return out
-
-
-def benchmark_calibration(
-    outcomes, traces, monitor: dict, target_rate: float | None, judged=None, judge: str = "always"
-) -> dict:
-    """The benchmark's calibration record: the split-conformal ratio at ``target_rate`` where it can be
-    certified, else the quantile-0 rule, with the conformal rule's reason kept under ``conformal_refused``.
-
-    ``lerobot-bgr calibrate --target-false-trigger-rate`` refuses instead of falling back; the benchmark must
-    run on, and the quantile-0 rule is the one it used before the conformal rule existed.
-    """
-    from lerobot_bgr_tools.calibrate import calibration_record
-
-    rule = {"judged": judged, "judge": judge}  # the steps the preset's --policy.judge rule lets the monitor judge
-    if target_rate is None:
-        return calibration_record(outcomes, traces, monitor, **rule)
-    record = calibration_record(outcomes, traces, monitor, target_rate=target_rate, **rule)
-    if "reason" not in record:
-        return record
-    return calibration_record(outcomes, traces, monitor, **rule) | {"conformal_refused": record["reason"]}
-
-
-def _gate(
-    env_type: str,
-    variants: tuple[str, ...],
-    models: dict,
-    preset: Preset,
-    first_seed: int,
-    horizon: int,
-    runner: JobRunner,
-    ratio: dict,
-    data: Path,
-) -> dict:
-    """Per model seed and perturbed variant: the base-quality gate (:mod:`lerobot_bgr_tools.base_gate`) from
-    bare-base rollouts on held-out start states of ``train`` and of that variant, with the monitor as bgr will run
-    it (the calibrated ``progress_ratio`` in ``ratio``); ``"passed"`` per model seed: every variant's gate."""
-    from lerobot_bgr_tools.base_gate import gate_metrics
-
-    seeds = list(range(first_seed, first_seed + preset.gate_episodes))
-    perturbed = [v for v in variants if v != "train"] or ["train"]
-    rolled = ["train", *[v for v in perturbed if v != "train"]]
-    jobs = [  # each episode its own noise stream: the gate does not depend on how its episodes were batched
-        EvalJob(env_type, v, "base", seed, *models[seed], preset, seeds, horizon,
-                {"record_values": True} | ratio[seed], common_noise=True)  # fmt: skip
-        for seed in preset.model_seeds
-        for v in rolled
-    ]
-    done = runner(jobs)
-    demo_length = expert_mean_length(data)
-    out = {}
-    for seed in preset.model_seeds:
-        train_o, (train_t, monitor, train_m) = done[("train", "base", seed, 0)]
-        per = {}
-        for v in perturbed:
-            test_o, (test_t, _, test_m) = done[(v, "base", seed, 0)]
-            per[v] = gate_metrics(
-                train_o, train_t, test_o, test_t, monitor, expert_mean_length=demo_length,
-                train_judged=train_m, test_judged=test_m,
-            )  # fmt: skip
-            g = per[v]
-            log_line(
-                f"{env_type} model {seed} gate ({v}): {'passed' if g['passed'] else 'FAILED'}; success "
-                f"{g['success']:.2f}, single-attempt {g['single_attempt_success']:.2f}, successes cut "
-                f"{_fmt(g['successes_cut'])}, failures caught {_fmt(g['failures_caught'])}"
-                + ("" if g["passed"] else f" ({'; '.join(g['failed'])})")
-            )
-        out[seed] = {"variants": per, "passed": all(g["passed"] for g in per.values())}
-    return out
-
-
-def expert_mean_length(data: Path) -> float:
-    """The mean demo length (frames per episode) of the dataset at ``data``."""
-    info = json.loads((data / "meta" / "info.json").read_text())
-    return info["total_frames"] / info["total_episodes"]
-
-
-def _fmt(x: float | None) -> str:
-    return "–" if x is None else f"{x:.2f}"
-
-
-def select_model_seeds(preset: Preset, seeds: list[int] | None) -> Preset:
-    """The preset restricted to model ``seeds``; a seed the preset lacks is an error."""
-    if not seeds:
-        return preset
-    unknown = sorted(set(seeds) - set(preset.model_seeds))
-    if unknown:
-        raise SystemExit(f"--model-seeds: {unknown} not in this preset (it has: {list(preset.model_seeds)})")
-    return replace(preset, model_seeds=tuple(s for s in preset.model_seeds if s in seeds))
-
-
-def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
-    """The preset restricted to ``tasks`` (its own order kept); an env type the preset lacks is an error."""
-    if not tasks:
-        return preset
-    unknown = sorted(set(tasks) - set(preset.tasks))
-    if unknown:
-        raise SystemExit(f"--tasks: {', '.join(unknown)} not in this preset (it has: {', '.join(preset.tasks)})")
-    return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})
+    parser.add_argument(
+        "--resume",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="reuse the evaluations an earlier run into the same --output finished (kept under <output>/jobs, "
+        "matched on everything that decides their episodes, checkpoint contents included; the results record "
+        "which were reused and at which commit they were made); --no-resume reruns every one",
+    )
+    parser.add_argument(
+        "--adversarial-objects",
+        type=Path,
+        default=None,
+        metavar="SELECTION_JSON",
+        help="evaluate SimObjectLift's adversarial variant on the objects `lerobot-bgr select-adversarial` picked "
+        "(its --out file) instead of the built-in split; the gate's adversarial rollouts use them too",
+    )
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -264,6 +144,8 @@ def run(args: argparse.Namespace) -> dict:
         common_noise=getattr(args, "common_noise", True),
         block=getattr(args, "block", "development"),
         shard=getattr(args, "shard", None),
+        resume=getattr(args, "resume", True),
+        adversarial_objects=getattr(args, "adversarial_objects", None),
     )
 
 
@@ -294,9 +176,15 @@ def benchmark(
     common_noise: bool = True,
     block: str = "development",
     shard: tuple[int, int] | None = None,
+    resume: bool = True,
+    adversarial_objects: Path | None = None,
 ) -> dict:
     """Demos -> base and value head -> calibration -> the four methods on matched start states, for every task
-    of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task."""
+    of ``preset``; writes ``results.json``, ``results.md`` and figures to ``out`` after each task.
+
+    Every finished evaluation is kept under ``out/jobs`` (:mod:`lerobot_bgr_tools.job_cache`); with ``resume`` a
+    rerun reuses those that match and runs the rest. ``adversarial_objects``: a ``select-adversarial`` file whose
+    objects replace SimObjectLift's built-in adversarial split."""
     import torch
 
     from lerobot_bgr_tools.benchmark_report import write_gate, write_report
@@ -310,8 +198,14 @@ def benchmark(
     if shard is not None and not shard_seeds(list(range(preset.episodes)), preset.batch_size, shard):
         raise SystemExit(f"--shard {shard[0]}/{shard[1]} holds none of the {preset.episodes} start states (batches "
                          f"of {preset.batch_size}): use fewer shards")  # fmt: skip
+    if adversarial_objects and "adversarial" not in preset.tasks.get("bgr_objectlift", ()):
+        raise SystemExit("--adversarial-objects: this run evaluates no bgr_objectlift adversarial variant "
+                         f"(its tasks: {dict(preset.tasks)})")  # fmt: skip
+    selection = read_selection(adversarial_objects, "--adversarial-objects") if adversarial_objects else None
+    env_fields = {("bgr_objectlift", "adversarial"): {"objects": selection["selected"]}} if selection else {}
     torch.set_num_threads(1)
-    runner = JobRunner(workers, executor, ray_address)
+    cache = JobCache(out / "jobs") if resume else None
+    runner = JobRunner(workers, executor, ray_address, cache)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     results: dict = {
@@ -320,8 +214,17 @@ def benchmark(
         "episodes": {},
         "config": {k: str(v) for k, v in vars(preset).items()},
         "provenance": provenance(
-            preset_name, vars(preset), eval_seed, preset.episodes, block, common_noise=common_noise,
-            gate_seed=gate_seed, calibration_seed=calibration_seed,
+            preset_name,
+            vars(preset),
+            eval_seed,
+            preset.episodes,
+            block,
+            common_noise=common_noise,
+            gate_seed=gate_seed,
+            calibration_seed=calibration_seed,
+            adversarial_objects=selection,
+            # the evaluations taken from an earlier run's out/jobs (filled in as they are found)
+            resumed_jobs=cache.reused if cache is not None else [],
         ),  # fmt: skip
     }
     if shard is not None:
@@ -336,11 +239,11 @@ def benchmark(
             continue
         ratio = {seed: {} for seed in preset.model_seeds}
         if preset.calibration_episodes:
-            cal = _calibrate(env_type, models, preset, calibration_seed, horizon, runner)
+            cal = calibrate_models(env_type, models, preset, calibration_seed, horizon, runner)
             results.setdefault("calibration", {})[env_type] = cal
             ratio = {seed: {"progress_ratio": c["progress_ratio"]} for seed, c in cal.items()}
         if preset.gate_episodes:  # before any BGR number: is this a base BGR can help?
-            gate = _gate(env_type, variants, models, preset, gate_seed, horizon, runner, ratio, data)
+            gate = gate_models(env_type, variants, models, preset, gate_seed, horizon, runner, ratio, data, env_fields)
             results.setdefault("gate", {})[env_type] = gate
             below = [seed for seed, g in gate.items() if not g["passed"]]
             # every BGR number on this task carries the label (results.md and the figures show it)
@@ -365,6 +268,7 @@ def benchmark(
                 horizon,
                 ratio[seed] if method.startswith("bgr") else {},
                 common_noise=common_noise,
+                env_fields=env_fields.get((env_type, variant), {}),
             )
             for variant in variants
             for method in METHODS

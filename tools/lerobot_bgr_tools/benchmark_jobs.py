@@ -7,11 +7,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_bgr_tools.benchmark_presets import METHODS, Preset
 from lerobot_bgr_tools.factory import make_bgr_policy, make_env_fn
+from lerobot_bgr_tools.job_cache import JobCache
 
 
 def preset_obs(preset: Preset) -> dict:
@@ -35,6 +37,8 @@ class EvalJob:
     overrides: dict = field(default_factory=dict)  # BGRConfig fields, e.g. the calibrated progress_ratio
     part: int = 0  # tells apart jobs that split one evaluation's seeds
     common_noise: bool = False  # each episode its own seeded noise stream (evaluate's common_noise)
+    # EnvConfig fields beyond the variant, e.g. SimObjectLift's ``objects`` (select-adversarial's pick)
+    env_fields: dict = field(default_factory=dict)
 
     @property
     def key(self) -> tuple[str, str, int, int]:
@@ -61,7 +65,7 @@ class EvalJob:
             policy,
             pre,
             post,
-            make_env_fn(self.env_type, self.variant, **preset_obs(self.preset)),
+            make_env_fn(self.env_type, self.variant, **preset_obs(self.preset), **self.env_fields),
             self.eval_seeds,
             horizon=self.horizon,
             batch_size=self.preset.batch_size,
@@ -99,7 +103,9 @@ EXECUTORS = ("local", "ray")
 RAY_ENV_VARS = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS", "HF_HUB_OFFLINE", "HF_LEROBOT_HOME")
 
 
-def run_jobs_ray(jobs: list[EvalJob], workers: int, address: str | None = None) -> dict:
+def run_jobs_ray(
+    jobs: list[EvalJob], workers: int, address: str | None = None, on_done: Callable | None = None
+) -> dict:
     """The jobs as Ray tasks (one CPU each), on the cluster at ``address`` (None: a local one of ``workers``
     CPUs). Each worker gets this process's rendering and thread settings through Ray's runtime environment; the
     plugin must be installed where the workers run (it is, on a local cluster)."""
@@ -131,6 +137,8 @@ def run_jobs_ray(jobs: list[EvalJob], workers: int, address: str | None = None) 
                 done, pending = ray.wait(pending, num_returns=1)
                 j = refs[done[0]]
                 results[j.key] = ray.get(done[0])  # re-raises a worker's error here
+                if on_done is not None:
+                    on_done(j, results[j.key])
                 bar.update(len(j.eval_seeds))
         return results
     finally:
@@ -139,9 +147,14 @@ def run_jobs_ray(jobs: list[EvalJob], workers: int, address: str | None = None) 
 
 
 def run_jobs(
-    jobs: list[EvalJob], workers: int, executor: str = "local", address: str | None = None
+    jobs: list[EvalJob],
+    workers: int,
+    executor: str = "local",
+    address: str | None = None,
+    on_done: Callable[[EvalJob, tuple], None] | None = None,
 ) -> dict[tuple[str, str, int, int], tuple[list, list | None]]:
-    """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes.
+    """Run the evaluation jobs, ``workers`` processes at a time, under one progress bar over all episodes;
+    ``on_done(job, result)`` is called as each job finishes (e.g. to keep it: :mod:`lerobot_bgr_tools.job_cache`).
 
     The workers are spawned (robosuite's GL contexts and torch do not survive fork) and exit with this process,
     also when it is killed (:func:`lerobot_bgr_tools.workers.spawn_pool`). ``executor="ray"``: Ray tasks instead
@@ -150,13 +163,18 @@ def run_jobs(
 
     if executor not in EXECUTORS:
         raise ValueError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    done = on_done or (lambda job, result: None)
     if executor == "ray":
-        return run_jobs_ray(jobs, workers, address)
+        return run_jobs_ray(jobs, workers, address, done)
     total = sum(len(j.eval_seeds) for j in jobs)
     label = f"{jobs[0].env_type}: {len(jobs)} evaluations"
     if workers <= 1:
+        results = {}
         with tqdm(total=total, desc=label) as bar:
-            return {j.key: j(progress=bar.update) for j in jobs}
+            for j in jobs:
+                results[j.key] = j(progress=bar.update)
+                done(j, results[j.key])
+        return results
     import multiprocessing as mp
     import queue as queue_mod
 
@@ -179,6 +197,7 @@ def run_jobs(
                     pending.discard(f)
                     j = futures[f]
                     results[j.key] = f.result()  # re-raises a worker's error here
+                    done(j, results[j.key])
             # a worker's last counts can still be in flight after its job returned (the queue's feeder thread
             # flushes them): wait for them, not for q.empty(), which can say "empty" before they land
             while bar.n < total:
@@ -191,14 +210,26 @@ def run_jobs(
 
 @dataclass(frozen=True)
 class JobRunner:
-    """Where the evaluation jobs run: ``workers`` local processes, or Ray (``executor="ray"``, ``address``)."""
+    """Where the evaluation jobs run: ``workers`` local processes, or Ray (``executor="ray"``, ``address``);
+    with a ``cache``, jobs an earlier run finished are taken from it and each new one is kept as it finishes."""
 
     workers: int = 1
     executor: str = "local"
     address: str | None = None
+    cache: JobCache | None = None
 
     def __call__(self, jobs: list) -> dict:
-        return run_jobs(jobs, self.workers, self.executor, self.address)
+        cached = {}
+        if self.cache is not None:
+            cached = {j.key: r for j in jobs if (r := self.cache.load(j)) is not None}
+            if cached:
+                print(f"{jobs[0].env_type}: {len(cached)} of {len(jobs)} evaluations reused from {self.cache.root} "
+                      "(finished by an earlier run; --no-resume reruns them)", flush=True)  # fmt: skip
+        todo = [j for j in jobs if j.key not in cached]
+        if not todo:
+            return cached
+        store = self.cache.store if self.cache is not None else None
+        return cached | run_jobs(todo, self.workers, self.executor, self.address, store)
 
 
 def parse_shard(text: str) -> tuple[int, int]:

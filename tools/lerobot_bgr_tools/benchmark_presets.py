@@ -224,9 +224,7 @@ PRESETS = {
     "strong_40k": replace(_STRONG, base_steps=40000),
     # the same with the paper's chunking (predict 24 actions, execute 16), for the chunking comparison on the same
     # demos (the gate numbers of both are in benchmarks/results/strong/)
-    "strong_paper_chunks": replace(
-        _STRONG, base_args=_chunking(_FRANKA_STATE_BASE, horizon=24, n_action_steps=16)
-    ),
+    "strong_paper_chunks": replace(_STRONG, base_args=_chunking(_FRANKA_STATE_BASE, horizon=24, n_action_steps=16)),
     # bases worth wrapping on the peer envs: strong's sizes (500 demos, a 20k-step resumable base, the gate before
     # any BGR number, 64 start states) on SO-101 and Fetch, one model seed, and the default false-trigger rate
     # (0.1) for the calibration, not strong's pre-registered 0.2
@@ -263,3 +261,23 @@ PRESETS = {
         demos_by_task={"bgr_objectlift": 3600},
     ),
 }
+
+
+def select_model_seeds(preset: Preset, seeds: list[int] | None) -> Preset:
+    """The preset restricted to model ``seeds``; a seed the preset lacks is an error."""
+    if not seeds:
+        return preset
+    unknown = sorted(set(seeds) - set(preset.model_seeds))
+    if unknown:
+        raise SystemExit(f"--model-seeds: {unknown} not in this preset (it has: {list(preset.model_seeds)})")
+    return replace(preset, model_seeds=tuple(s for s in preset.model_seeds if s in seeds))
+
+
+def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
+    """The preset restricted to ``tasks`` (its own order kept); an env type the preset lacks is an error."""
+    if not tasks:
+        return preset
+    unknown = sorted(set(tasks) - set(preset.tasks))
+    if unknown:
+        raise SystemExit(f"--tasks: {', '.join(unknown)} not in this preset (it has: {', '.join(preset.tasks)})")
+    return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})

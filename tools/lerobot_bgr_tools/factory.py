@@ -38,22 +38,23 @@ def trained_obs(config) -> dict:
     return {"obs_type": obs_type, "image_size": int(visual[0].shape[-1])}
 
 
-def env_config(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84):
-    """The LeRobot EnvConfig of one of the benchmark's tasks and variants."""
+def env_config(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84, **fields):
+    """The LeRobot EnvConfig of one of the benchmark's tasks and variants; ``fields``: further EnvConfig fields
+    (e.g. SimObjectLift's ``objects``), checked by the config itself."""
     if env_type not in TASKS:
         raise ValueError(f"unknown env type {env_type!r}; expected one of {sorted(TASKS)}")
-    kw: dict = {"task": variant}
+    kw: dict = {"task": variant, **fields}
     if obs_type != "state":
         kw |= {"obs_type": obs_type, "image_size": image_size}
     return load_object(TASKS[env_type].env_config)(**kw)
 
 
-def make_env_fn(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84) -> Callable:
+def make_env_fn(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84, **fields) -> Callable:
     """A no-argument env constructor without gym's TimeLimit: :func:`~lerobot_bgr_tools.evaluate.evaluate`
     counts the horizon in policy steps (recovery excluded, as the paper)."""
     import gymnasium as gym
 
-    cfg = env_config(env_type, variant, obs_type, image_size)
+    cfg = env_config(env_type, variant, obs_type, image_size, **fields)
     kwargs = {k: v for k, v in cfg.gym_kwargs.items() if k != "max_episode_steps"}
     cls = load_object(gym.spec(cfg.gym_id).entry_point)
     return lambda: cls(**kwargs)

@@ -113,3 +113,24 @@ def select_adversarial_objects(
     ids = ",".join(selection["selected"])
     print(f"wrote {out}; evaluate with --env.type=bgr_objectlift --env.task=adversarial --env.objects='[{ids}]'")
     return selection
+
+
+def read_selection(path: Path, flag: str = "selection") -> dict:
+    """A :func:`select_adversarial_objects` file, checked: ``file``, ``base`` and its ``selected`` object ids
+    (each one in the catalogue); an unreadable or malformed file is an error naming ``flag``."""
+    from lerobot_bgr_envs.objects import lookup
+
+    try:
+        selection = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"{flag}: cannot read {path}: {e}") from None
+    ids = selection.get("selected") if isinstance(selection, dict) else None
+    if not ids or not isinstance(ids, list) or not all(isinstance(i, str) for i in ids):
+        raise SystemExit(f"{flag}: {path} has no 'selected' list of object ids "
+                         "(write it with lerobot-bgr select-adversarial --out)")  # fmt: skip
+    for object_id in ids:
+        try:
+            lookup(object_id)
+        except ValueError as e:
+            raise SystemExit(f"{flag}: {path}: {e}") from None
+    return {"file": str(path), "base": selection.get("base"), "selected": ids}
