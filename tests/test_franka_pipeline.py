@@ -155,12 +155,16 @@ def test_collect_train_eval_on_franka_env(env_type, tmp_path):
         # the paper's adversarial selection with this (barely trained) base: every pool object tried, the least
         # successful kept, then evaluated through lerobot-eval's --env.objects
         sel = tmp_path / "adversarial.json"
+        # the expert's tries say whether a retry can lift an object at all: the pool's first two are dumbbells the
+        # expert never lifts, the third a box it does; --min-expert-success keeps the dumbbells out of the pick
         run(["lerobot_bgr_tools.cli", "select-adversarial", "--base", str(ckpt), "--out", str(sel), "--pool", "3",
-             "--n", "2", "--episodes", "2", "--horizon", "6"])  # fmt: skip
+             "--n", "1", "--episodes", "2", "--horizon", "6", "--expert-episodes", "1",
+             "--min-expert-success", "0.5"])  # fmt: skip
         selection = json.loads(sel.read_text())
-        assert set(selection["success"]) == {o.id for o in candidate_pool(3)}
-        assert all(0 <= r <= 1 for r in selection["success"].values()) and len(selection["selected"]) == 2
-        assert [selection["success"][i] for i in selection["selected"]] == sorted(selection["success"].values())[:2]
+        assert set(selection["success"]) == set(selection["expert_success"]) == {o.id for o in candidate_pool(3)}
+        assert all(0 <= r <= 1 for r in selection["success"].values())
+        assert selection["expert_success"] == {"pool000_dumbbell": 0.0, "pool001_dumbbell": 0.0, "pool002_box": 1.0}
+        assert selection["selected"] == ["pool002_box"] and selection["min_expert_success"] == 0.5
         objects = [f"--env.objects=[{','.join(selection['selected'])}]"]
 
     eval_out = tmp_path / "eval"
