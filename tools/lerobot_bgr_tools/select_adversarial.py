@@ -76,6 +76,9 @@ def run(args: argparse.Namespace) -> dict:
     )
 
 
+HOLD_STEPS = 20  # an expert try that has held at its lift height this long without success has failed
+
+
 def expert_success(object_id: str, seeds: list[int]) -> float:
     """How often the scripted SimObjectLift expert (a random grasp point per try, no retries) lifts the object
     within its demo step limit, over one try per start state in ``seeds``."""
@@ -97,6 +100,8 @@ def expert_success(object_id: str, seeds: list[int]) -> float:
                 _, _, terminated, truncated, info = env.step(expert.act())
                 if info["is_success"] or terminated or truncated:
                     break
+                if expert.script.phase == "hold" and expert.script.count > HOLD_STEPS:
+                    break  # lifted to the top and not holding it: a failed try (saves the rest of the step limit)
             lifted += bool(info["is_success"])
         return lifted / len(seeds)
     finally:
