@@ -460,6 +460,20 @@ def test_a_stopped_training_resumes_from_its_last_checkpoint(tmp_path):
     assert trained_step(stopped) == 6 and (ckpts / "000006").is_dir()
 
 
+def test_variants_flag_keeps_part_of_each_task_and_names_a_variant_none_has():
+    from lerobot_bgr_tools.benchmark_presets import PRESETS, select_variants
+
+    strong = PRESETS["strong"]
+    assert select_variants(strong, None) is strong
+    kept = select_variants(strong, ["test", "train"])
+    assert kept.tasks == {"bgr_caddy": ("train", "test"), "bgr_objectlift": ("train", "test")}
+    assert select_variants(strong, ["adversarial", "train"]).tasks["bgr_objectlift"] == ("train", "adversarial")
+    with pytest.raises(SystemExit, match="--variants: hidden not in this run's tasks"):
+        select_variants(strong, ["hidden"])
+    with pytest.raises(SystemExit, match="--variants: bgr_caddy would keep none of its variants"):
+        select_variants(strong, ["adversarial"])
+
+
 def test_model_seeds_flag_keeps_part_of_a_preset_and_names_a_seed_it_lacks():
     from lerobot_bgr_tools.benchmark_presets import PRESETS, select_model_seeds
 

@@ -69,6 +69,9 @@ def test_anything_that_decides_the_episodes_changes_the_fingerprint(tmp_path):
         _job(tmp_path, variant="train"),
     ]
     assert len({job_fingerprint(j) for j in changed} | {same}) == len(changed) + 1
+    # which jobs a run makes (--tasks, --variants, --model-seeds, the episode count) is not what one job does
+    selected = replace(PRESETS["smoke"], tasks={"bgr_point": ("train", "test")}, model_seeds=(0, 1), episodes=9)
+    assert job_fingerprint(_job(tmp_path, preset=selected)) == same
     # a retrained value head (same path, other weights) is another job; a moved copy of the same models is not
     (job.value / "model.safetensors").write_bytes(b"\x02" * 64)
     assert job_fingerprint(job) != same

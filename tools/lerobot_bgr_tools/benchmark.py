@@ -15,7 +15,14 @@ from pathlib import Path
 
 from lerobot_bgr_tools.benchmark_base import calibrate_models, expert_mean_length, gate_models
 from lerobot_bgr_tools.benchmark_jobs import EvalJob, JobRunner, parse_shard, shard_seeds
-from lerobot_bgr_tools.benchmark_presets import METHODS, PRESETS, Preset, select_model_seeds, select_tasks
+from lerobot_bgr_tools.benchmark_presets import (
+    METHODS,
+    PRESETS,
+    Preset,
+    select_model_seeds,
+    select_tasks,
+    select_variants,
+)
 from lerobot_bgr_tools.benchmark_training import collect_demos, log_line, train_models
 from lerobot_bgr_tools.job_cache import JobCache
 from lerobot_bgr_tools.select_adversarial import read_selection
@@ -43,6 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="stop after the base-quality gate (demos, training, calibration, gate): is the base one BGR can help? "
         "results.json then holds the gate and the calibration, and no BGR number",
+    )
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        default=None,
+        metavar="VARIANT",
+        help="evaluate only these of each task's variants (e.g. train test); default: all of them. A later run "
+        "into the same --output with more variants reuses these evaluations",
     )
     parser.add_argument(
         "--model-seeds",
@@ -125,8 +140,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr benchmark``: the parsed flags passed to :func:`benchmark`."""
+    preset = select_tasks(PRESETS[args.preset], getattr(args, "tasks", None))
     preset = select_model_seeds(
-        select_tasks(PRESETS[args.preset], getattr(args, "tasks", None)), getattr(args, "model_seeds", None)
+        select_variants(preset, getattr(args, "variants", None)), getattr(args, "model_seeds", None)
     )
     return benchmark(
         preset,

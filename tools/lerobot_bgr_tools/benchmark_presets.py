@@ -281,3 +281,18 @@ def select_tasks(preset: Preset, tasks: list[str] | None) -> Preset:
     if unknown:
         raise SystemExit(f"--tasks: {', '.join(unknown)} not in this preset (it has: {', '.join(preset.tasks)})")
     return replace(preset, tasks={t: v for t, v in preset.tasks.items() if t in tasks})
+
+
+def select_variants(preset: Preset, variants: list[str] | None) -> Preset:
+    """The preset with each task's variants restricted to ``variants`` (its own order kept); a variant no task of
+    the preset has, or a task left with none, is an error."""
+    if not variants:
+        return preset
+    have = {v for vs in preset.tasks.values() for v in vs}
+    unknown = sorted(set(variants) - have)
+    if unknown:
+        raise SystemExit(f"--variants: {', '.join(unknown)} not in this run's tasks (they have: {sorted(have)})")
+    kept = {t: tuple(v for v in vs if v in variants) for t, vs in preset.tasks.items()}
+    if empty := [t for t, vs in kept.items() if not vs]:
+        raise SystemExit(f"--variants: {', '.join(empty)} would keep none of its variants (use --tasks to drop it)")
+    return replace(preset, tasks=kept)

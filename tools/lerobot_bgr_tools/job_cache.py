@@ -22,6 +22,8 @@ from pathlib import Path
 from lerobot_bgr_tools.provenance import config_hash, git_commit
 
 FORMAT = 1  # bumped when what an entry holds changes; older entries are then not reused
+# Preset fields that say which jobs a run makes, not what any one job does (its start states are its own field)
+RUN_SELECTION = ("tasks", "model_seeds", "episodes")
 
 
 _DIGESTS: dict = {}  # this process's file digests, by path, size and modification time
@@ -64,7 +66,9 @@ def job_fingerprint(job) -> str:
         "overrides": {k: str(v) for k, v in sorted(job.overrides.items())},
         "env_fields": {k: str(v) for k, v in sorted(job.env_fields.items())},
         "common_noise": job.common_noise,
-        "preset": config_hash(vars(job.preset)),
+        # the preset's settings but those that choose *which* jobs run (--tasks, --variants, --model-seeds, the
+        # episode count): a run restricted to some of them reuses and is reused by the whole run's jobs
+        "preset": config_hash({k: v for k, v in vars(job.preset).items() if k not in RUN_SELECTION}),
         "base": checkpoint_digest(job.base),
         "value": checkpoint_digest(job.value),
     }
