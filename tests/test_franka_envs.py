@@ -348,3 +348,12 @@ def test_the_arena_is_sized_for_the_task_not_robosuites_default():
     model, data = env._rs.sim.model._model, env._rs.sim.data._data
     assert ok and model.narena == 64 * 2**20 and data.maxuse_arena < model.narena / 100
     env.close()
+
+
+def test_expert_success_needs_a_start_state():
+    """``select-adversarial --expert-episodes 0`` makes no expert tries (the caller skips them); asked for none
+    directly, the rate is undefined and refused rather than divided by zero."""
+    from lerobot_bgr_tools.select_adversarial import expert_success
+
+    with pytest.raises(ValueError, match="at least one start state"):
+        expert_success("pool002_box", [])

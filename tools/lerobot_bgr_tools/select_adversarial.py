@@ -82,6 +82,8 @@ HOLD_STEPS = 20  # an expert try that has held at its lift height this long with
 def expert_success(object_id: str, seeds: list[int]) -> float:
     """How often the scripted SimObjectLift expert (a random grasp point per try, no retries) lifts the object
     within its demo step limit, over one try per start state in ``seeds``."""
+    if not seeds:
+        raise ValueError("expert_success needs at least one start state")
     import numpy as np
 
     from lerobot_bgr_envs.entry_points import load_object
@@ -157,8 +159,14 @@ def select_adversarial_objects(
         )
         rates[spec.id] = sum(o.success for o in outcomes) / len(outcomes)
     expert_seeds = list(range(eval_seed, eval_seed + expert_episodes))
-    expert = {spec.id: expert_success(spec.id, expert_seeds) for spec in tqdm(pool, desc="expert tries")}
-    eligible = [spec for spec in pool if not expert_seeds or expert[spec.id] >= min_expert_success]
+    expert = (
+        {}
+        if not expert_seeds
+        else {  # --expert-episodes 0: no expert tries, every object eligible
+            spec.id: expert_success(spec.id, expert_seeds) for spec in tqdm(pool, desc="expert tries")
+        }
+    )
+    eligible = [spec for spec in pool if not expert or expert[spec.id] >= min_expert_success]
     if len(eligible) < n:
         raise SystemExit(f"only {len(eligible)} of {pool_size} objects are lifted by the expert at least "
                          f"{min_expert_success:.2f} of the time: fewer than --n {n} (try a larger --pool or a "
