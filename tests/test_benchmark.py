@@ -357,8 +357,8 @@ def test_runs_of_one_preset_over_disjoint_tasks_merge_into_one_table(tmp_path):
 def test_runs_of_one_preset_over_disjoint_model_seeds_merge_as_one_run_of_both():
     """``--model-seeds 0`` and ``--model-seeds 1`` run apart (the strong held-out plan): merged, the episodes sit in
     model-seed order, every summary is the one a run of both seeds computes, calibration and gate are joined per
-    model seed and the gate label names the seed below it; overlapping seeds, other settings or other start states
-    are refused."""
+    model seed and the gate label names the seed below it; overlapping seeds, other settings, other start states or
+    other adversarial objects are refused."""
     import random
 
     from lerobot_bgr_tools.benchmark_presets import PRESETS
@@ -405,6 +405,18 @@ def test_runs_of_one_preset_over_disjoint_model_seeds_merge_as_one_run_of_both()
     other["config"]["episodes"] = "32"
     with pytest.raises(SystemExit, match=r"differ in preset or settings \(\['episodes'\]\)"):
         mod.merge([zero, other])
+    # runs on the searched adversarial objects merge only on the same objects; each run's record is kept
+    selection = {"file": "sel.json", "base": "seed0/base", "selected": ["pool004_milk", "pool007_tee"]}
+    zero["provenance"]["adversarial_objects"] = selection
+    one["provenance"]["adversarial_objects"] = {**selection, "file": "elsewhere/sel.json"}
+    merged = mod.merge([zero, one])
+    assert [s["file"] for s in merged["provenance"]["adversarial_objects"]] == ["sel.json", "elsewhere/sel.json"]
+    one["provenance"]["adversarial_objects"] = {**selection, "selected": ["pool004_milk", "pool009_box"]}
+    with pytest.raises(SystemExit, match="different adversarial objects"):
+        mod.merge([zero, one])
+    del one["provenance"]["adversarial_objects"]
+    with pytest.raises(SystemExit, match="different adversarial objects"):
+        mod.merge([zero, one])
 
 
 def test_train_workers_reads_the_last_logged_interval(tmp_path):

@@ -71,6 +71,13 @@ def _shared(records: list[dict | None]) -> dict:
     return {k: v for k, v in records[0].items() if all(r.get(k) == v for r in records[1:])}
 
 
+def _adversarial_objects(run: dict) -> list[str] | None:
+    """The object ids a run's ``--adversarial-objects`` selection put on the ``adversarial`` variant (None: the
+    built-in split). Where the file lay and which base searched may differ between runs; the objects may not."""
+    selection = (run.get("provenance") or {}).get("adversarial_objects")
+    return list(selection["selected"]) if selection else None
+
+
 def merge_model_seeds(parts: list[dict]) -> dict:
     """One results dict from runs of one preset, settings and start states that differ only in their model seeds
     (``--model-seeds``): the per-model episode lists side by side in model-seed order, every summary recomputed
@@ -94,6 +101,9 @@ def merge_model_seeds(parts: list[dict]) -> dict:
         starts = lambda run: (run.get("provenance") or {}).get("start_states")  # noqa: E731
         if starts(p) != starts(first):
             raise SystemExit(f"the runs used different start states: {starts(first)} vs {starts(p)}")
+        if _adversarial_objects(p) != _adversarial_objects(first):
+            raise SystemExit(f"the runs used different adversarial objects (--adversarial-objects): "
+                             f"{_adversarial_objects(first)} vs {_adversarial_objects(p)}")  # fmt: skip
     order = sorted(range(len(parts)), key=lambda i: seeds[i][0])
     parts, seeds = [parts[i] for i in order], [seeds[i] for i in order]
     merged = {k: v for k, v in first.items() if k not in (*PER_KEY, *PER_TASK, "wall_s", "provenance")}
@@ -116,6 +126,8 @@ def merge_model_seeds(parts: list[dict]) -> dict:
         merged.setdefault("gate_label", {})[env_type] = f"base below the gate (model seeds {below})" if below else ""
     merged["expert_mean_length"] = first.get("expert_mean_length", {})
     merged["provenance"] = _shared([p.get("provenance") for p in parts])
+    if _adversarial_objects(first) is not None:  # the same objects (checked above), found by one search or several
+        merged["provenance"]["adversarial_objects"] = [p["provenance"]["adversarial_objects"] for p in parts]
     merged["wall_s"] = sum(p["wall_s"] for p in parts)
     merged["parts"] = [{"model_seeds": list(s), "wall_s": p["wall_s"], "provenance": p.get("provenance")}
                        for s, p in zip(seeds, parts, strict=True)]  # fmt: skip
