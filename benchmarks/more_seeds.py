@@ -108,8 +108,15 @@ def main() -> None:
         "success": {m: float(np.mean([e["success"] for e in flat[m]])) for m in methods},
         "recoveries": {m: float(np.mean([e["recoveries"] for e in flat[m]])) for m in methods},
         "attempt_gap_m": {m: mean_attempt_gap(episodes[m])[0] for m in methods},
-        "provenance": provenance(bench["preset"], vars(preset), args.first_seed, args.episodes, args.block,
-                                 common_noise=common, joined_with=str(results_path)),  # fmt: skip
+        "provenance": provenance(
+            bench["preset"],
+            vars(preset),
+            args.first_seed,
+            args.episodes,
+            args.block,
+            common_noise=common,
+            joined_with=str(results_path),
+        ),  # fmt: skip
     }
     report["pairs"] = {
         f"{a} vs {b}": matched_pairs(episodes[a], episodes[b]) for a, b in itertools.combinations(methods, 2)

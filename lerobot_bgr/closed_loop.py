@@ -268,9 +268,13 @@ class ClosedLoopRecovery:
             wp = self._goal[e]
             rot = self._rot[e] if self._local[e] else self._rotate_home(e, obs_rot)
             near = (pos - wp).norm() < self.tolerance
-            turned = self.home_rotation is None or bool(self._local[e]) or (
-                _rotvec_angle_between(self._rot[e] if obs_rot is None else obs_rot, self.home_rotation)
-                < self.rotation_tolerance
+            turned = (
+                self.home_rotation is None
+                or bool(self._local[e])
+                or (
+                    _rotvec_angle_between(self._rot[e] if obs_rot is None else obs_rot, self.home_rotation)
+                    < self.rotation_tolerance
+                )
             )
             if near and turned:
                 self._phase[e], self._count[e] = _SETTLE, 0

@@ -205,4 +205,3 @@ def test_runs_on_disjoint_start_states_join_into_one_variant(tmp_path):
     other = _run(tmp_path, "bgr", "bgr_caddy/train", [True, True], seeds=(9, 10))
     with pytest.raises(ValueError, match="differs from the first part"):
         pair_table(ref, [first.rpartition(":")[0] + "+" + other])
-

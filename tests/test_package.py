@@ -257,7 +257,8 @@ def test_the_plugins_start_up_hook_filters_one_line_for_bgr_with_paths_and_names
                        "as a default decoder.")  # fmt: skip
         assert logging.getLogger("lerobot.utils.import_utils").filter(probe)  # kept, but one line
         assert probe.getMessage() == (
-            "'torchcodec' is installed but cannot be loaded. Falling back to 'pyav' as a default decoder.")
+            "'torchcodec' is installed but cannot be loaded. Falling back to 'pyav' as a default decoder."
+        )
         (tmp_path / "config.json").write_text("{not json")
         with caplog.at_level(logging.ERROR):
             message = on_lerobot_start([f"--policy.path={tmp_path}"])

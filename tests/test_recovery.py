@@ -21,9 +21,7 @@ def test_retract_opens_lifts_then_goes_home():
     rec = RetractRecovery(
         2, lift_height=0.1, home_position=home, open_steps=3, lift_steps=4, home_steps=5, settle_steps=2
     )
-    rec.plan(
-        [0, 1], torch.tensor([[0.1, 0.2, 0.9], [0.3, -0.1, 0.85]]), torch.zeros(2, 3), torch.tensor([True, False])
-    )
+    rec.plan([0, 1], torch.tensor([[0.1, 0.2, 0.9], [0.3, -0.1, 0.85]]), torch.zeros(2, 3), torch.tensor([True, False]))
     a0, a1 = drain(rec, 0), drain(rec, 1)
     assert len(a0) == 14 and len(a1) == 11  # env 1's gripper is already open: no open phase
     assert (a0[:, 6] == -1).all()  # gripper open throughout

@@ -297,8 +297,13 @@ def value_report(
         "value_path": str(value_path),
         "episodes": sorted(episodes),
         **calibration(episodes),
-        "monitor": {"k": k, "n_std": n_std, "expected_progress_per_step": rate, "progress_ratio": progress_ratio,
-                    "skip_near_done": skip_near_done},  # fmt: skip
+        "monitor": {
+            "k": k,
+            "n_std": n_std,
+            "expected_progress_per_step": rate,
+            "progress_ratio": progress_ratio,
+            "skip_near_done": skip_near_done,
+        },  # fmt: skip
         "false_trigger_rate": sum(bool(e.trigger_steps) for e in episodes.values()) / len(episodes),
         "false_triggers_per_episode": sum(len(e.trigger_steps) for e in episodes.values()) / len(episodes),
         "trigger_steps": {str(e): ev.trigger_steps for e, ev in sorted(episodes.items())},

@@ -322,6 +322,7 @@ HEADER = (
 def median_of(runs: list[Path]) -> str:
     """The median × bare of each setting over several runs' ``overhead.json`` (each ratio paired within its run),
     with every run's own ratio beside it."""
+
     def key_of(row: dict) -> tuple:
         return row.get("base", "diffusion"), row["obs"], row["sampler"], row["envs"], row["setting"]
 
