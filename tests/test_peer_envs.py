@@ -89,3 +89,26 @@ def test_bgr_on_ee_deltas_collect_train_eval(env_type, tmp_path):
     assert sum(o.recoveries for o in outcomes) > 0
     ended = [r.recovery_outcome for r in policy.telemetry if r.recovery_outcome]
     assert "home" in ended, ended
+
+
+@pytest.mark.parametrize("env_type", ["bgr_so101", "bgr_fetch"])
+def test_peer_envs_render_on_a_machine_without_a_display(env_type):
+    """lerobot-eval records videos through ``render()``; the peers' envs render through MuJoCo's default GL (GLFW),
+    which fails without a display ("gladLoadGL error"). The plugin, imported as LeRobot imports it at start-up,
+    makes headless EGL the default before MuJoCo is imported, and keeps a ``MUJOCO_GL`` the user set."""
+    code = (
+        "import os, gymnasium as gym, lerobot_policy_bgr\n"
+        "from lerobot_bgr_envs.tasks import TASKS\n"
+        f"env = gym.make(TASKS[{env_type!r}].gym_id, task='test')\n"
+        "env.reset(seed=0)\n"
+        "frame = env.unwrapped.render()\n"
+        "print(os.environ['MUJOCO_GL'], frame.shape, int(frame.std() > 0))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "PYOPENGL_PLATFORM")}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    gl, *_, drawn = res.stdout.split()
+    assert gl == "egl" and drawn == "1", res.stdout
+    kept = subprocess.run([sys.executable, "-c", "import os, lerobot_policy_bgr; print(os.environ['MUJOCO_GL'])"],
+                          capture_output=True, text=True, timeout=300, env=env | {"MUJOCO_GL": "osmesa"})  # fmt: skip
+    assert kept.stdout.split()[-1] == "osmesa", kept.stderr[-2000:]

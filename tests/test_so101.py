@@ -87,3 +87,18 @@ def test_lerobot_builds_it_by_env_type_with_async_workers():
         assert vec.call("task_description")[0]
     finally:
         vec.close()
+
+
+@pytest.mark.parametrize("task", ["train", "test"])
+def test_video_frames_are_drawn_without_shadows_or_multisampling(task):
+    """lerobot-eval records ``render()`` as video; the peer's scene (two lights into a 4096² shadow map, 8×
+    multisampling) took about 0.8 s per 128² frame on a CPU renderer, about 70 ms without shadows and
+    multisampling (measured in docs/times.md). On both variants (``test`` recompiles the scene) the wrapper's scene
+    casts none; the frame still shows the scene."""
+    env = SO101PickPlaceEnv(task=task)
+    env.reset(seed=0)
+    model = env.sim.model
+    assert model.nlight > 0 and not model.light_castshadow.any() and model.vis.quality.offsamples == 0
+    frame = env.render()
+    assert frame.shape == (128, 128, 3) and frame.std() > 10
+    env.close()

@@ -5,10 +5,17 @@ Franka env is built.
 """
 
 import logging
+import os
 
-from gymnasium.envs.registration import register, registry
+# headless rendering for every task, the peers' too: robosuite picks EGL on Linux by itself, but the SO-101 and
+# Fetch envs render through MuJoCo's default (GLFW), which needs a display — lerobot-eval's videos then fail with
+# "gladLoadGL error". MuJoCo reads MUJOCO_GL once, when it is first imported, so this must run before that; a value
+# the user set is kept.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_bgr_envs.tasks import TASKS
+from gymnasium.envs.registration import register, registry  # noqa: E402
+
+from lerobot_bgr_envs.tasks import TASKS  # noqa: E402
 
 # robosuite nags at import about optional setup that these tasks do not use (a private macro file, the
 # robosuite_models robots, mink IK for GR1); drop exactly those lines so real warnings stay visible

@@ -8,17 +8,13 @@ identically at one seed. robosuite's own joint noise uses the global numpy RNG a
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering (robosuite's default on Linux, made explicit)
-
-from robosuite.controllers import load_composite_controller_config, load_part_controller_config  # noqa: E402
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
-from robosuite.models.arenas import TableArena  # noqa: E402
-from robosuite.models.tasks import ManipulationTask  # noqa: E402
+from robosuite.controllers import load_composite_controller_config, load_part_controller_config
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.tasks import ManipulationTask
 
 TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
 TABLE_OFFSET = np.array([0.0, 0.0, 0.8])

@@ -13,7 +13,11 @@ LeRobot and BGR, each point tested in ``tests/test_so101.py``:
   ``agent_pos``: the observed state is ``[ik_point_pos(3), peer agent_pos(14)]``, so the moved point comes
   first, as BGR's ``delta_ee`` action space expects by default;
 * block and goal positions are randomised (the peer's default keeps every episode identical), at least
-  :data:`MIN_CARRY` apart.
+  :data:`MIN_CARRY` apart;
+* its frames (``render()``, what ``lerobot-eval`` records as video; the policy sees state only) cost about 0.8 s
+  each on a CPU renderer: two shadow-casting lights into a 4096² shadow map, 8× multisampling, 322k mesh faces.
+  The wrapper's scene casts no shadows and draws without multisampling (about 70 ms; the arm, block and goal
+  look the same, unshadowed).
 
 The hidden test-time perturbation (``task="test"``): an invisible, unobserved wall across the straight path
 from block to goal, as high as the carry height the peer's scripted expert uses, that stops the carried block
@@ -73,6 +77,9 @@ class SO101PickPlaceEnv(WalledPeerEnv):
         self.sim = _peer()(random_block_position=True, action_scale=1.0)
         if task == "test":
             self._add_wall()
+        # lerobot-eval's video: no shadows, no multisampling (the peer builds its renderer on the first frame)
+        self.sim.model.light_castshadow[:] = 0
+        self.sim.model.vis.quality.offsamples = 0
         return self.sim
 
     def _add_wall(self) -> None:
