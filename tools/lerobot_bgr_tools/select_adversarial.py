@@ -159,13 +159,9 @@ def select_adversarial_objects(
         )
         rates[spec.id] = sum(o.success for o in outcomes) / len(outcomes)
     expert_seeds = list(range(eval_seed, eval_seed + expert_episodes))
-    expert = (
-        {}
-        if not expert_seeds
-        else {  # --expert-episodes 0: no expert tries, every object eligible
-            spec.id: expert_success(spec.id, expert_seeds) for spec in tqdm(pool, desc="expert tries")
-        }
-    )
+    expert = {}  # --expert-episodes 0: no expert tries, every object eligible
+    if expert_seeds:
+        expert = {spec.id: expert_success(spec.id, expert_seeds) for spec in tqdm(pool, desc="expert tries")}
     eligible = [spec for spec in pool if not expert or expert[spec.id] >= min_expert_success]
     if len(eligible) < n:
         raise SystemExit(f"only {len(eligible)} of {pool_size} objects are lifted by the expert at least "
