@@ -74,3 +74,35 @@ def test_a_policy_gripper_output_counts_as_a_grasp_only_past_the_threshold():
     assert ee(gripper=None).gripper_grasping(actions[:, :3]) is None
     with pytest.raises(ValueError, match="grasp threshold must be a finite number > 0"):
         ee(grasp_threshold=0.0)
+
+
+def test_the_default_grasp_threshold_is_half_the_demos_gripper_span():
+    """SO-101's gripper command runs 1 (open) to 0 (closed): a fixed threshold of 1.0 counts a grasp only at or
+    past exactly 0, and a policy's closed command hovering about 0 then reads as many grasps. The default is
+    half the span the demos' gripper covers from open, whatever its units."""
+    from lerobot_policy_bgr.bgr.geometry import ActionSpaceConfig
+
+    so101 = ([-0.025] * 3 + [0.0], [0.025] * 3 + [1.0])
+    robosuite = ([-1.0] * 4, [1.0] * 4)
+    built = ActionSpaceConfig(type="delta_ee").build(4, 17, start_action=[0, 0, 0, 1.0], action_range=so101)
+    assert (built.gripper_open, built.grasp_threshold) == (1.0, 0.5)
+    franka = ActionSpaceConfig(type="absolute_ee").build(4, 5, start_action=[0, 0, 0, -1.0], action_range=robosuite)
+    assert franka.grasp_threshold == 1.0
+    given = ActionSpaceConfig(type="delta_ee", grasp_threshold=0.3).build(4, 17, action_range=so101)
+    assert given.grasp_threshold == 0.3  # a declared threshold is kept
+    assert ActionSpaceConfig(type="delta_ee").build(4, 17).grasp_threshold == 1.0  # no statistics: 1.0
+    one_bad_range = ([0.0] * 3, [1.0] * 3)  # another layout's statistics: not a guide
+    assert ActionSpaceConfig(type="delta_ee").build(4, 17, action_range=one_bad_range).grasp_threshold == 1.0
+
+    # one grasp of a policy whose closed command wavers about 0: one rising edge at the derived threshold
+    grip = torch.tensor([1.0, 0.98, 0.03, -0.01, 0.02, -0.02, 0.01, 0.97])
+    actions = torch.zeros(len(grip), 4)
+    actions[:, 3] = grip
+
+    def closes(space):
+        g = space.gripper_grasping(actions).int()
+        return int((g[1:] > g[:-1]).sum() + g[0])
+
+    assert closes(built) == 1
+    fixed = ActionSpaceConfig(type="delta_ee", grasp_threshold=1.0).build(4, 17, start_action=[0, 0, 0, 1.0])
+    assert closes(fixed) == 2  # the fixed 1.0 reads the wavering as two grasps

@@ -90,6 +90,7 @@ def test_bgr_on_joint_positions_collect_train_eval(tmp_path):
         7,
         -1.0,
     )
+    assert space.grasp_threshold == 1.0  # half the demos' [-1, 1] gripper span
     scale = policy.skew_scale(space)
     assert scale is not None and scale.shape == (7,) and (scale > 0).all()  # per-joint ranges of the demos
     pre, post = make_bgr_pre_post_processors(cfg)

@@ -77,6 +77,8 @@ def test_bgr_on_ee_deltas_collect_train_eval(env_type, tmp_path):
         3,
         1.0,
     )
+    # half the demos' gripper span: SO-101's command runs 1 (open) to 0, Fetch's 1 to -1
+    assert space.grasp_threshold == {"bgr_so101": 0.5, "bgr_fetch": 1.0}[env_type]
     # the same demos declared absolute: their deltas span far less than the observed positions, and bgr says so
     cfg.action_space = type(cfg.action_space)(type="absolute_ee")
     with pytest.raises(ValueError, match="do not look like absolute_ee targets"):

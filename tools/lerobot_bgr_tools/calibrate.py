@@ -100,7 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--grasp-threshold",
         type=float,
         default=None,
-        help="--policy.action_space.grasp_threshold, for the before_grasp rules (default: the policy's, 1.0)",
+        help="--policy.action_space.grasp_threshold, for the before_grasp rules (default: the policy's: half the "
+        "demos' gripper span)",
     )
     parser.add_argument("--batch-size", type=int, default=8)
 
@@ -320,8 +321,9 @@ def calibrate(
 
 def judge_record(policy) -> dict:
     """The judge rule's settings a calibration was made for (the record says what the ratio is valid with)."""
-    space = policy.config.action_space
-    return {"obstruction_lag": space.obstruction_lag, "grasp_threshold": space.grasp_threshold}
+    space, built = policy.config.action_space, policy.action_space  # built: the threshold derived from the demos
+    threshold = built.grasp_threshold if built is not None else space.grasp_threshold
+    return {"obstruction_lag": space.obstruction_lag, "grasp_threshold": threshold}
 
 
 def calibrate_from_rollouts(

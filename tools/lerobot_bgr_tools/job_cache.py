@@ -21,7 +21,9 @@ from pathlib import Path
 
 from lerobot_bgr_tools.provenance import config_hash, git_commit
 
-FORMAT = 1  # bumped when what an entry holds changes; older entries are then not reused
+# bumped when what an entry holds changes; older entries are then not reused. 2: gripper closes counted with the
+# grasp threshold derived from the demos' gripper span (1.0 before: wrong on SO-101's [0, 1] gripper)
+FORMAT = 2
 # Preset fields that say which jobs a run makes, not what any one job does (its start states are its own field)
 RUN_SELECTION = ("tasks", "model_seeds", "episodes")
 

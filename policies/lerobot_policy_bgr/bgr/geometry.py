@@ -46,9 +46,11 @@ class ActionSpaceConfig:
     gripper_open: float | None = None  # the command that opens it
     lift_axis: int | None = None  # index within position_dims that is "up" (EE kinds); -1 = none
     delta_scale: float = 1.0  # delta_ee: position units (m) per action unit
-    # how far from gripper_open (action units) a command counts as a grasp (telemetry; skew.avoid and judge
-    # "before_grasp"): 1.0 is half the [-1, 1] span of robosuite's and SO-101's gripper command
-    grasp_threshold: float = 1.0
+    # how far from gripper_open (action units) a command counts as a grasp (telemetry, the gate's single-attempt
+    # count, skew.avoid and judge "before_grasp"). None: half the demos' gripper span from the open command (the
+    # base's action min / max): 1.0 for robosuite's and Fetch's [-1, 1] command, 0.5 for our SO-101's [0, 1]
+    # (1 open); 1.0 where the statistics are not known
+    grasp_threshold: float | None = None
     # the lag of the observed position behind the commanded one (state units: metres for end-effector kinds)
     # above which the robot counts as held back (skew.avoid=obstructed, judge=before_grasp_or_obstructed); set it
     # above your robot's lag in free motion (the kept CaddyGrasp base: about 0.03 m). None: not set
@@ -66,7 +68,7 @@ class ActionSpaceConfig:
                 raise ValueError(f"--policy.action_space.{name} must be [lo, hi] or [], got {list(span)}")
         if not self.delta_scale > 0:
             raise ValueError(f"--policy.action_space.delta_scale must be > 0, got {self.delta_scale}")
-        if not self.grasp_threshold > 0:
+        if self.grasp_threshold is not None and not self.grasp_threshold > 0:
             raise ValueError(f"--policy.action_space.grasp_threshold must be > 0, got {self.grasp_threshold}")
         if self.obstruction_lag is not None and not self.obstruction_lag > 0:
             raise ValueError(f"--policy.action_space.obstruction_lag must be > 0, got {self.obstruction_lag}")
@@ -79,12 +81,13 @@ class ActionSpaceConfig:
         state_dim: int,
         action_names: list[str] | None = None,
         start_action: list[float] | None = None,
+        action_range: tuple[list[float], list[float]] | None = None,
     ) -> ActionSpace:
         """The core action space for ``action_dim``-D actions and a ``state_dim``-D ``state_key``.
 
         ``action_names`` (the dataset's) and ``start_action`` (the demos' mean first action), where known,
         refine the derived defaults: the gripper is the dim named like one, and it opens with the command the
-        demos start with."""
+        demos start with; ``action_range`` (the base's action min and max) sets the default grasp threshold."""
         self.validate()
         ee = self.type != "joint_position"
         if action_names is not None and len(action_names) != action_dim:
@@ -118,6 +121,9 @@ class ActionSpaceConfig:
             gripper_open = float(start_action[gripper])  # grippers start open
         if gripper_open is None:
             gripper_open = 1.0 if self.type == "delta_ee" else -1.0
+        threshold = self.grasp_threshold
+        if threshold is None:
+            threshold = default_grasp_threshold(gripper, float(gripper_open), action_range, action_dim)
         try:
             return ActionSpace(
                 self.type,
@@ -131,7 +137,7 @@ class ActionSpaceConfig:
                 gripper_open=float(gripper_open),
                 lift_axis=None if lift < 0 else lift,
                 delta_scale=self.delta_scale,
-                grasp_threshold=self.grasp_threshold,
+                grasp_threshold=threshold,
             )
         except ValueError as e:
             raise ValueError(
@@ -171,3 +177,19 @@ def check_ranges(space: ActionSpace, action_stats: dict, state_stats: dict, stat
                 f"(--policy.action_space.type=delta_ee) Other state dims? (--policy.action_space.state_position_dims) "
                 f"(--policy.action_space.check_ranges=false skips this check)"
             )
+
+
+def default_grasp_threshold(
+    gripper: int, gripper_open: float, action_range: tuple[list[float], list[float]] | None, action_dim: int
+) -> float:
+    """Half the demos' gripper span from its open command, so that "a grasp" means "past halfway to closed"
+    whatever the gripper's units: a fixed 1.0 suits a [-1, 1] command but on a [0, 1] one (SO-101: 1 open, 0
+    closed) only a command at or past exactly 0 counts, and a policy's closed command hovering about 0 crosses it
+    many times per grasp. 1.0 without a gripper or statistics."""
+    if gripper < 0 or action_range is None:
+        return 1.0
+    lo, hi = (list(map(float, r)) for r in action_range)
+    if len(lo) != action_dim or len(hi) != action_dim:
+        return 1.0
+    span = max(abs(hi[gripper] - gripper_open), abs(lo[gripper] - gripper_open))
+    return span / 2 if span > 0 else 1.0

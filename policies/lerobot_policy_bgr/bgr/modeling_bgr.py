@@ -88,9 +88,11 @@ class BGRPolicy(PreTrainedPolicy):
         action_dim = int(self.base.config.output_features[ACTION].shape[0])
         state_dim = int(self.base.config.input_features[cfg.state_key].shape[0])
         vcfg = self.value.config
-        space = cfg.build(action_dim, state_dim, vcfg.action_names, vcfg.start_action_mean)
+        stats = self.base_sub.stats()
+        act = stats.get(ACTION, {})
+        span = (act["min"], act["max"]) if "min" in act and "max" in act else None
+        space = cfg.build(action_dim, state_dim, vcfg.action_names, vcfg.start_action_mean, span)
         if cfg.check_ranges:
-            stats = self.base_sub.stats()
             check_ranges(space, stats.get(ACTION, {}), stats.get(cfg.state_key, {}), cfg.state_key)
         return space
 
