@@ -168,6 +168,13 @@ _STRONG = replace(
     calibration_target_rate=0.2,  # pre-registered (benchmarks/results/strong/plan.md)
 )
 
+_STRONG_PEERS = replace(
+    _STRONG,
+    tasks={"bgr_so101": ("train", "test"), "bgr_fetch": ("train", "test")},
+    model_seeds=(0,),
+    calibration_target_rate=DEFAULT_FALSE_TRIGGER_RATE,
+)
+
 PRESETS = {
     # plumbing only: minutes on a laptop CPU; the numbers mean nothing
     "smoke": replace(_POINT, tasks={"bgr_point": ("test",)}, demos=20, base_steps=40, value_steps=20, **_SMOKE),
@@ -228,12 +235,11 @@ PRESETS = {
     # bases worth wrapping on the peer envs: strong's sizes (500 demos, a 20k-step resumable base, the gate before
     # any BGR number, 64 start states) on SO-101 and Fetch, one model seed, and the default false-trigger rate
     # (0.1) for the calibration, not strong's pre-registered 0.2
-    "strong_peers": replace(
-        _STRONG,
-        tasks={"bgr_so101": ("train", "test"), "bgr_fetch": ("train", "test")},
-        model_seeds=(0,),
-        calibration_target_rate=DEFAULT_FALSE_TRIGGER_RATE,
-    ),
+    "strong_peers": _STRONG_PEERS,
+    # the peer bases trained on to 40k steps, the gate's fallback as strong_40k is strong's: run with the same
+    # --output as `strong_peers`, it resumes the 20k base (LeRobot's --resume) and reuses the demos and the value
+    # head (SO-101 at 20k: train success 0.58, single-attempt 0.42; benchmarks/results/strong_peers/)
+    "strong_peers_40k": replace(_STRONG_PEERS, base_steps=40000),
     # the strong preset's plumbing in minutes (a CI test): a few demos, a few steps with a resume, short episodes
     "smoke_strong": replace(
         _FRANKA,
