@@ -90,10 +90,10 @@ class BGRPolicy(PreTrainedPolicy):
         vcfg = self.value.config
         stats = self.base_sub.stats()
         act = stats.get(ACTION, {})
-        span = (act["min"], act["max"]) if "min" in act and "max" in act else None
-        space = cfg.build(action_dim, state_dim, vcfg.action_names, vcfg.start_action_mean, span)
+        action_range = (act["min"], act["max"]) if "min" in act and "max" in act else None
+        space = cfg.build(action_dim, state_dim, vcfg.action_names, vcfg.start_action_mean, action_range)
         if cfg.check_ranges:
-            check_ranges(space, stats.get(ACTION, {}), stats.get(cfg.state_key, {}), cfg.state_key)
+            check_ranges(space, act, stats.get(cfg.state_key, {}), cfg.state_key)
         return space
 
     def monitor_kwargs(self) -> dict:
