@@ -526,6 +526,31 @@ def test_the_report_pairs_methods_pooled_and_per_model_seed_with_the_sign_test()
     assert sign_test(3, 1) == pytest.approx(0.625)
 
 
+def test_the_report_states_the_realised_false_trigger_rate_from_the_gate_and_the_evaluation():
+    """Of the rollouts the base solved, those the shipped monitor fired on: the gate's replayed train successes
+    (its ``cut_seeds``) and the evaluation's start states where ``bgr`` first triggered before the base's
+    success step; a trigger after that step, or on a start state the base failed, is no false trigger."""
+    from lerobot_bgr_tools.benchmark_report import false_trigger_lines, realised_false_triggers
+
+    def ep(seed, success, steps, triggers=()):
+        return {"seed": seed, "success": success, "steps": steps, "trigger_steps": list(triggers)}
+
+    gate = {"variants": {"test": {"success": 0.75, "train_episodes": 8, "cut_seeds": [400003], "successes_cut": 1 / 6}}}
+    base = [[ep(0, True, 30), ep(1, True, 30), ep(2, True, 30), ep(3, False, 200)]]
+    bgr = [[ep(0, True, 50, [12]), ep(1, True, 30, [31]), ep(2, True, 30), ep(3, True, 120, [40])]]
+    results = {
+        "gate": {"bgr_fetch": {"0": gate}},
+        "episodes": {"bgr_fetch/train": {"base": base, "bgr": bgr}},
+        "provenance": {"common_noise": True},
+    }
+    assert realised_false_triggers(results) == {"bgr_fetch": {"gate": [1, 6], "train": [1, 3], "pooled": [2, 9]}}
+    (line,) = [x for x in false_trigger_lines(results) if x]
+    assert "gate 1/6 = 0.17" in line and "train 1/3 = 0.33" in line and "pooled 2/9 = 0.22 [0.06, 0.55]" in line
+    # without common noise bgr's first attempt is not the base's rollout: only the gate's replay counts
+    results["provenance"]["common_noise"] = False
+    assert realised_false_triggers(results) == {"bgr_fetch": {"gate": [1, 6], "pooled": [1, 6]}}
+
+
 def test_shards_split_whole_evaluation_batches():
     from lerobot_bgr_tools.benchmark_jobs import parse_shard, shard_seeds
 

@@ -18,6 +18,7 @@ from lerobot_bgr_tools.attempts import (  # noqa: E402
     affordance_outcomes,
     attempt_outcomes,
     caddy_frame_points,
+    cut_successes,
     mean_attempt_gap,
 )
 from lerobot_bgr_tools.benchmark_presets import METHODS  # noqa: E402
@@ -126,7 +127,51 @@ def markdown_table(results: dict) -> str:
         ]
         lines.append("")
         lines.append(f"`bgr` / `bgr_no_skew` progress_ratio on {env_type}, calibrated on train: " + "; ".join(parts))
+    lines += false_trigger_lines(results)
     return "\n".join(lines)
+
+
+def realised_false_triggers(results: dict) -> dict[str, dict[str, list[int]]]:
+    """Per env: how often the shipped monitor fired on rollouts the base solves (the realised false-trigger rate,
+    on start states the calibration did not see), as ``[cut, successes]`` from each source and pooled:
+
+    - ``gate``: the gate's held-out ``train`` successes the calibrated monitor cuts, replayed offline;
+    - ``<variant>``: the evaluation's start states the base solved where ``bgr`` first triggered before the
+      base's success step (:func:`~lerobot_bgr_tools.attempts.cut_successes`). Under common noise ``bgr`` acts
+      as the base until its first trigger, so that trigger is one the monitor made on the base's own rollout.
+
+    Several model seeds are pooled; envs with neither source are left out."""
+    out: dict[str, dict[str, list[int]]] = {}
+    for env_type, per_model in results.get("gate", {}).items():
+        cut = n = 0
+        for g in per_model.values():
+            m = next(iter(g["variants"].values()))  # every perturbed variant's record replays the same train rollouts
+            k = round(m["success"] * m["train_episodes"])
+            cut, n = cut + (len(m["cut_seeds"]) if "cut_seeds" in m else round((m["successes_cut"] or 0) * k)), n + k
+        out.setdefault(env_type, {})["gate"] = [cut, n]
+    if results.get("provenance", {}).get("common_noise", True):  # without it the first attempts are not the base's
+        for key, per_method in results.get("episodes", {}).items():
+            if per_method.get("bgr") and per_method.get("base"):
+                env_type, variant = key.split("/", 1)
+                n = sum(bool(e["success"]) for eps in per_method["base"] for e in eps)
+                out.setdefault(env_type, {})[variant] = [len(cut_successes(per_method["bgr"], per_method["base"])), n]
+    for sources in out.values():
+        sources["pooled"] = [sum(v[0] for v in sources.values()), sum(v[1] for v in sources.values())]
+    return out
+
+
+def false_trigger_lines(results: dict) -> list[str]:
+    """:func:`realised_false_triggers` in sentences, each rate with its 95 % Wilson interval."""
+    lines = []
+    for env_type, sources in realised_false_triggers(results).items():
+        cells = []
+        for name, (k, n) in sources.items():
+            lo, hi = wilson(k, n)
+            cells.append(f"{name} {k}/{n}" + (f" = {k / n:.2f} [{lo:.2f}, {hi:.2f}]" if n else ""))
+        lines += ["", f"{env_type}, the monitor on rollouts the base solved (realised false-trigger rate at the "
+                  "shipped ratio; gate: its held-out train successes replayed; a variant: `bgr` triggered before "
+                  "the base's success step): " + ", ".join(cells)]  # fmt: skip
+    return lines
 
 
 def below_gate(results: dict, key: str) -> str:
