@@ -127,8 +127,11 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=20)
     ap.add_argument("--n-std", type=float, default=2.0)
     ap.add_argument("--gripper-dim", type=int, default=-1, help="action dim of the gripper")
-    ap.add_argument("--gripper-open", type=float, default=-1.0, help="as --policy.action_space.gripper_open")
-    ap.add_argument("--grasp-threshold", type=float, default=1.0, help="as --policy.action_space.grasp_threshold")
+    ap.add_argument("--gripper-open", type=float, default=-1.0,
+                    help="as --policy.action_space.gripper_open (default: the Franka's, closed at +1)")  # fmt: skip
+    ap.add_argument("--grasp-threshold", type=float, default=1.0,
+                    help="as --policy.action_space.grasp_threshold (default: half the Franka gripper's [-1, 1] span; "
+                    "give half the demos' span on another robot, e.g. 0.5 on SO-101's [0, 1])")  # fmt: skip
     ap.add_argument("--position-dims", type=int, nargs="+", default=[0, 1, 2], help="action and state dims")
     ap.add_argument("--obstruction-lag", type=float, nargs="+", default=[0.035, 0.045, 0.06],
                     help="values of --policy.skew.obstruction_lag to replay")  # fmt: skip
