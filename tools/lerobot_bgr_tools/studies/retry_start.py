@@ -38,7 +38,7 @@ def attempt_rows(
 ) -> list[dict]:
     """One row per attempt of one episode: ``records`` its step records (step 0 on), ``states`` ``[steps, S]``
     the states acted on. An attempt starts at step 0 and at the step after each recovery ended; one with fewer
-    than ``look`` steps left in the episode is reported without its rise."""
+    than ``look`` steps of its own (before its trigger or the episode's end) is reported without its rise."""
     if len(records) != len(states):
         raise ValueError(f"{len(records)} step records against {len(states)} states: not one episode")
     starts = [0] + [t + 1 for t, r in enumerate(records) if r.recovery_outcome and t + 1 < len(records)]
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     args.argv = argv
     t0 = time.time()
-    report = run(args) | {"seconds": None}
+    report = run(args)
     report["seconds"] = round(time.time() - t0, 1)
     for name, s in report["summary"].items():
         parts = [f"{name}: {s['attempts']} attempts, {s['cut']} cut, {s['cut_before_grasp']} of them before a grasp"]
