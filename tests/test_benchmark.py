@@ -40,7 +40,8 @@ def test_every_preset_names_variants_its_envs_accept():
         for env_type, variants in preset.tasks.items():
             assert env_type in TASKS, (name, env_type)
             for variant in variants:
-                assert env_config(env_type, variant).task == variant
+                assert env_config(env_type, variant, **preset.env_options_of(env_type)).task == variant
+        assert set(preset.env_options) <= set(preset.tasks), name  # options only for the preset's own tasks
     with pytest.raises(ValueError):
         env_config("bgr_caddy", "adversarial")
     # every preset past the smoke-sized ones evaluates each of its tasks on every variant the env itself defines
@@ -311,6 +312,41 @@ def test_adversarial_objects_replace_the_built_in_split_in_the_gate_and_the_eval
         assert [o.id for o in env.objects] == ids
     finally:
         env.close()
+
+
+def test_a_presets_env_options_reach_its_demos_and_every_job(tmp_path, monkeypatch):
+    """``Preset.env_options`` (e.g. SO-101's ``reset_posture``): the demos are collected with them into a folder
+    that names them, and the calibration's, the gate's and the evaluation's envs are built with them."""
+    from dataclasses import replace
+
+    import lerobot_bgr_tools.collect
+    from lerobot_bgr_tools import benchmark, benchmark_jobs, benchmark_training
+    from lerobot_bgr_tools.benchmark_presets import PRESETS
+    from lerobot_bgr_tools.factory import make_env_fn
+
+    preset = replace(PRESETS["smoke_peers"], tasks={"bgr_so101": ("train", "test")}, calibration_episodes=2,
+                     gate_episodes=2, env_options={"bgr_so101": {"reset_posture": "settled"}})  # fmt: skip
+    requests, seen = [], []
+
+    class Evaluating(Exception):
+        pass
+
+    def fake_run_jobs(jobs, *args, **kwargs):
+        seen.extend(jobs)
+        raise Evaluating
+
+    monkeypatch.setattr(lerobot_bgr_tools.collect, "collect", requests.append)
+    monkeypatch.setattr(benchmark_training, "train_policy", lambda *a, **kw: a[2])
+    monkeypatch.setattr(benchmark_jobs, "run_jobs", fake_run_jobs)
+    with pytest.raises(Evaluating):
+        benchmark.benchmark(preset, tmp_path / "out", resume=False)
+    (req,) = requests
+    assert req.env_options == {"reset_posture": "settled"} and req.root.name.endswith("_reset_posture-settled")
+    assert seen and all(j.all_env_fields == {"reset_posture": "settled"} for j in seen)  # the calibration's jobs
+    env = make_env_fn("bgr_so101", "test", **seen[0].all_env_fields)()
+    assert env.reset_posture == "settled" and env.task == "test"
+    plain = replace(preset, env_options={})
+    assert benchmark_jobs.EvalJob(**{**vars(seen[0]), "preset": plain}).all_env_fields == {}
 
 
 def test_adversarial_objects_are_checked_before_any_work(tmp_path):

@@ -343,3 +343,38 @@ def test_ctrl_c_at_every_point_after_the_episodes_stops_cleanly_and_the_rerun_re
     assert res.returncode == 0, res.stderr[-2000:]
     assert "aggregating 4 demos" in res.stdout  # nothing collected again: the 4 shards were kept
     same_dataset(root, reference)
+
+
+def test_env_options_reach_the_env_and_tell_collections_apart(tmp_path):
+    """``--env-option reset_posture=settled`` (SO-101): the demos start where the settled env resets; the option
+    is part of what makes the dataset (a rerun without it is refused, naming it); bad keys and values are refused
+    before any episode, naming what the env takes."""
+    from lerobot_bgr_envs.so101 import SO101PickPlaceEnv
+
+    def so101(root, *extra):
+        cmd = collect_cmd(root, 1, 1, *extra)
+        cmd[cmd.index("bgr_point")] = "bgr_so101"
+        cmd[cmd.index("local/point")] = "local/so101"
+        return subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=600)
+
+    root = tmp_path / "settled"
+    res = so101(root, "--env-option", "reset_posture=settled")
+    assert res.returncode == 0, res.stderr[-2000:]
+    manifest = json.loads((root / "meta" / "bgr_collect.json").read_text())
+    assert manifest["env_options"] == {"reset_posture": "settled"}
+    ds = LeRobotDataset("local/so101", root=root)
+    first = np.asarray(ds.hf_dataset[0]["observation.state"])
+    obs, _ = SO101PickPlaceEnv(reset_posture="settled").reset(seed=manifest["seeds"][0])
+    np.testing.assert_allclose(first, obs["agent_pos"], atol=1e-5)
+    peer, _ = SO101PickPlaceEnv().reset(seed=manifest["seeds"][0])
+    assert np.abs(first[:3] - peer["agent_pos"][:3]).max() > 0.03  # the peer's reset starts elsewhere
+
+    res = so101(root)
+    assert res.returncode != 0 and "--env-options: {'reset_posture': 'settled'} there, {} now" in res.stderr
+    res = so101(tmp_path / "b", "--env-option", "reset_pose=settled")
+    assert res.returncode != 0 and "bgr_so101's env takes reset_posture; got reset_pose" in res.stderr
+    res = so101(tmp_path / "c", "--env-option", "reset_posture=upright")
+    assert res.returncode != 0 and "reset_posture must be one of ('peer', 'settled')" in res.stderr
+    res = so101(tmp_path / "d", "--env-option", "reset_posture")
+    assert res.returncode != 0 and "expected KEY=VALUE" in res.stderr
+    assert not any((tmp_path / n).exists() or (tmp_path / f"{n}.shards").exists() for n in "bcd")

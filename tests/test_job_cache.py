@@ -66,6 +66,7 @@ def test_anything_that_decides_the_episodes_changes_the_fingerprint(tmp_path):
         _job(tmp_path, env_fields={"objects": ["pool001_box"]}),
         _job(tmp_path, common_noise=True),
         _job(tmp_path, preset=replace(PRESETS["smoke"], batch_size=1)),
+        _job(tmp_path, preset=replace(PRESETS["smoke"], env_options={"bgr_point": {"size": "2"}})),
         _job(tmp_path, variant="train"),
     ]
     assert len({job_fingerprint(j) for j in changed} | {same}) == len(changed) + 1

@@ -4,7 +4,17 @@ and the hidden wall (bgr on it end to end: tests/test_peer_envs.py)."""
 import numpy as np
 import pytest
 
-from lerobot_bgr_envs.so101 import MAX_DELTA, MIN_CARRY, SO101Expert, SO101PickPlaceEnv
+from lerobot_bgr_envs.so101 import (
+    HIGH_ROUTE_RISE,
+    MAX_DELTA,
+    MIN_CARRY,
+    RESET_POSTURES,
+    SO101Expert,
+    SO101PickPlaceEnv,
+    arm_qpos,
+    make_env,
+    settle,
+)
 
 
 def rollout(env, expert, steps=150):
@@ -102,3 +112,61 @@ def test_video_frames_are_drawn_without_shadows_or_multisampling(task):
     frame = env.render()
     assert frame.shape == (128, 128, 3) and frame.std() > 10
     env.close()
+
+
+def _recover_home(env, home):
+    """Grasp-like excursion from the reset (down and across, gripper closed), then BGR's closed-loop recovery
+    (the policy's default options, SO-101's delta_ee space) back to ``home``: the arm's angles where it ends."""
+    import torch
+
+    from lerobot_bgr.action_space import ActionSpace
+    from lerobot_bgr.recovery_options import RecoveryOptions
+
+    space = ActionSpace("delta_ee", 4, 17, (0, 1, 2), (0, 1, 2), gripper=3, gripper_open=1.0, lift_axis=2)
+    rec = RecoveryOptions().build(1, space, home=torch.as_tensor(home, dtype=torch.float32))
+    for _ in range(12):
+        obs, *_ = env.step(np.array([0.01, 0.01, -0.012, 0.0], np.float32))
+    state = torch.as_tensor(obs["agent_pos"]).unsqueeze(0)
+    rec.start([0], state, torch.tensor([[0.01, 0.01, -0.012, 0.0]]))
+    for _ in range(150):
+        if not rec.active[0]:
+            break
+        obs, *_ = env.step(rec.next_action([0], state)[0].numpy())
+        state = torch.as_tensor(obs["agent_pos"]).unsqueeze(0)
+    assert rec.outcomes[0] == "home"
+    return arm_qpos(env.sim)
+
+
+def test_settled_reset_is_the_posture_a_recovery_returns_to():
+    """The peer resets to all-zero joints, which its top-down IK leaves at once: a recovery that brings the point
+    home ends about 1.4 rad (the wrist's roll) from the reset posture, so retries start where no demo did.
+    ``reset_posture="settled"`` holds the arm still first; the recovery then ends near the reset posture."""
+    offsets = {}
+    for posture in RESET_POSTURES:
+        env = SO101PickPlaceEnv(reset_posture=posture)
+        obs, _ = env.reset(seed=3)
+        reset_q, home = arm_qpos(env.sim), obs["agent_pos"][:3].copy()
+        offsets[posture] = float(np.abs(_recover_home(env, home) - reset_q).max())
+        if posture == "settled":  # reproducible, still under a hold, and above the arc: demos start over the block
+            again, _ = env.reset(seed=3)
+            np.testing.assert_allclose(again["agent_pos"], obs["agent_pos"], atol=1e-6)
+            np.testing.assert_allclose(again["environment_state"], obs["environment_state"], atol=1e-6)
+            settle(env.sim, max_holds=1, tolerance=2e-3)  # one more hold moves it by less than 2 mrad
+            assert home[2] > env.rest_height + HIGH_ROUTE_RISE
+    assert offsets["peer"] > 1.0
+    assert offsets["settled"] < 0.3, offsets
+
+
+def test_reset_posture_reaches_lerobot_and_collection_and_names_bad_values():
+    from lerobot.envs.factory import make_env_config
+
+    import lerobot_bgr_envs.configs  # noqa: F401
+
+    cfg = make_env_config("bgr_so101", reset_posture="settled")
+    assert cfg.gym_kwargs["reset_posture"] == "settled"
+    assert "reset_posture" not in make_env_config("bgr_so101").gym_kwargs  # the peer's reset: kwargs unchanged
+    with pytest.raises(ValueError, match="reset_posture must be one of"):
+        make_env_config("bgr_so101", reset_posture="upright")
+    with pytest.raises(ValueError, match="reset_posture must be one of"):
+        SO101PickPlaceEnv(reset_posture="upright")
+    assert make_env("train", reset_posture="settled").reset_posture == "settled"

@@ -271,6 +271,19 @@ class BGRSO101Env(_PeerStateEnv):
 
     fps: int = 10  # the peer's control_dt of 0.1 s
     episode_length: int = TASKS["bgr_so101"].horizon
+    # the arm's reset: "peer" (the peer's all-zero joints, which its top-down IK leaves at the first steps) or
+    # "settled" (then held still until it stops moving, the posture BGR's recovery ends in: so101.settle)
+    reset_posture: str = "peer"
+
+    def __post_init__(self) -> None:
+        from lerobot_bgr_envs.so101 import RESET_POSTURES
+
+        super().__post_init__()
+        if self.reset_posture not in RESET_POSTURES:
+            raise ValueError(f"--env.reset_posture must be one of {RESET_POSTURES}, got {self.reset_posture!r}")
+
+    def _task_kwargs(self) -> dict:
+        return {} if self.reset_posture == "peer" else {"reset_posture": self.reset_posture}
 
 
 @EnvConfig.register_subclass("bgr_fetch")

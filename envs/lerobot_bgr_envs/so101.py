@@ -17,7 +17,14 @@ LeRobot and BGR, each point tested in ``tests/test_so101.py``:
 * its frames (``render()``, what ``lerobot-eval`` records as video; the policy sees state only) cost about 0.8 s
   each on a CPU renderer: two shadow-casting lights into a 4096² shadow map, 8× multisampling, 322k mesh faces.
   The wrapper's scene casts no shadows and draws without multisampling (about 70 ms; the arm, block and goal
-  look the same, unshadowed).
+  look the same, unshadowed);
+* it resets the arm to all-zero joint angles (its base env's ``home_position`` default, which
+  ``SO101PickPlaceGymEnv`` does not pass on), a posture its own top-down IK never holds: the first step turns
+  the wrist by about 1.4 rad, and a BGR recovery that returns the moved point home leaves the arm in the IK's
+  posture, not the reset's, so every retry starts from a state no demo starts from
+  (``benchmarks/results/strong_peers/README.md``). ``reset_posture="settled"`` holds the arm still after the
+  peer's reset until it stops moving (:func:`settle`), so an episode starts in the posture the IK keeps;
+  ``"peer"`` (the default) keeps the peer's reset, on which the committed ``strong_peers`` models were trained.
 
 The hidden test-time perturbation (``task="test"``): an invisible, unobserved wall across the straight path
 from block to goal, as high as the carry height the peer's scripted expert uses, that stops the carried block
@@ -45,6 +52,8 @@ WALL_HALF_SIZE = (0.005, 0.04, 0.06)
 MIN_CARRY = 0.14
 HIGH_ROUTE_RISE = 0.17  # the arc's top above the block's resting height: the block clears the wall
 _WALL_BIT = 4  # a collision bit no geom of the peer's scene uses (its inert jaw pads sit on bit 2)
+RESET_POSTURES = ("peer", "settled")  # the arm's reset: the peer's zero joints, or where holding leaves it
+ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll")  # the peer's arm
 
 
 # bgr overrides for this task (BGRConfig fields): EE deltas in metres, the moved point first in the state (all
@@ -58,8 +67,33 @@ def _peer():
     return SO101PickPlaceGymEnv
 
 
+def arm_qpos(sim) -> np.ndarray:
+    """The peer's arm joint angles (:data:`ARM_JOINTS` order)."""
+    return np.array([sim.data.qpos[sim.model.joint(n).qposadr[0]] for n in ARM_JOINTS])
+
+
+def settle(sim, max_holds: int = 50, tolerance: float = 1e-3) -> dict:
+    """Hold the peer still (zero actions, gripper open) until its arm stops moving; its last observation.
+
+    A zero action makes the peer hold the point where it is: it solves its top-down IK for that point and
+    commands the result. From the peer's reset (all-zero joints) that IK cannot keep the point (the wrist meets
+    its joint limit, so the IK trades height for a vertical approach): the first holds turn the wrist about
+    1.4 rad and lower the point about 5.5 cm, then it stays. Raises when the arm still moves after
+    ``max_holds``."""
+    moved, q = float("inf"), arm_qpos(sim)
+    for _ in range(max_holds):
+        raw, *_ = sim.step(np.array([0.0, 0.0, 0.0, 1.0]))
+        new = arm_qpos(sim)
+        moved, q = float(np.abs(new - q).max()), new
+        if moved < tolerance:
+            return raw
+    raise RuntimeError(f"the SO-101 arm still moved {moved:.2e} rad after {max_holds} holds")
+
+
 class SO101PickPlaceEnv(WalledPeerEnv):
-    """``task``: ``train`` (the peer's scene) or ``test`` (with the hidden wall). State observations only."""
+    """``task``: ``train`` (the peer's scene) or ``test`` (with the hidden wall). State observations only.
+
+    ``reset_posture``: ``"peer"`` (the peer's all-zero joints) or ``"settled"`` (then held still, :func:`settle`)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     NAME = "bgr_so101"
@@ -72,6 +106,18 @@ class SO101PickPlaceEnv(WalledPeerEnv):
     MIN_CARRY = MIN_CARRY
     WALL_HALF_SIZE = WALL_HALF_SIZE
     WALL_AT = WALL_AT
+
+    def __init__(
+        self, task: str = "train", obs_type: str = "state", image_size: int = 84, reset_posture: str = "peer"
+    ) -> None:
+        if reset_posture not in RESET_POSTURES:
+            raise ValueError(f"reset_posture must be one of {RESET_POSTURES}, got {reset_posture!r}")
+        super().__init__(task, obs_type, image_size)
+        self.reset_posture = reset_posture
+
+    def _peer_reset(self, seed: int | None) -> dict:
+        raw = super()._peer_reset(seed)
+        return settle(self.sim) if self.reset_posture == "settled" else raw
 
     def _make_sim(self, task: str):
         self.sim = _peer()(random_block_position=True, action_scale=1.0)
@@ -166,6 +212,8 @@ class SO101Expert:
         return action.astype(np.float32)
 
 
-def make_env(task: str = "train", obs_type: str = "state", image_size: int = 84) -> SO101PickPlaceEnv:
-    """The collection entry point (``lerobot-bgr collect --env bgr_so101``)."""
-    return SO101PickPlaceEnv(task=task, obs_type=obs_type, image_size=image_size)
+def make_env(
+    task: str = "train", obs_type: str = "state", image_size: int = 84, reset_posture: str = "peer"
+) -> SO101PickPlaceEnv:
+    """The collection entry point (``lerobot-bgr collect --env bgr_so101 [--env-option reset_posture=settled]``)."""
+    return SO101PickPlaceEnv(task=task, obs_type=obs_type, image_size=image_size, reset_posture=reset_posture)

@@ -41,6 +41,11 @@ class EvalJob:
     env_fields: dict = field(default_factory=dict)
 
     @property
+    def all_env_fields(self) -> dict:
+        """The preset's env options for this env type, then this job's own fields."""
+        return self.preset.env_options_of(self.env_type) | self.env_fields
+
+    @property
     def key(self) -> tuple[str, str, int, int]:
         return self.variant, self.method, self.seed, self.part
 
@@ -65,7 +70,7 @@ class EvalJob:
             policy,
             pre,
             post,
-            make_env_fn(self.env_type, self.variant, **preset_obs(self.preset), **self.env_fields),
+            make_env_fn(self.env_type, self.variant, **preset_obs(self.preset), **self.all_env_fields),
             self.eval_seeds,
             horizon=self.horizon,
             batch_size=self.preset.batch_size,

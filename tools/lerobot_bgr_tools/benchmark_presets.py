@@ -48,6 +48,12 @@ class Preset:
     # base rollouts on held-out train and test start states that measure the base-quality gate before any BGR
     # number (lerobot_bgr_tools.base_gate); 0: no gate
     gate_episodes: int = 32
+    # env type -> EnvConfig fields for its demos, calibration, gate and every variant (e.g. SO-101's
+    # reset_posture); the demos' folder names them, so datasets made with other options are not reused
+    env_options: dict[str, dict] = field(default_factory=dict)
+
+    def env_options_of(self, env_type: str) -> dict:
+        return dict(self.env_options.get(env_type, {}))
 
     def num_demos(self, env_type: str) -> int:
         return self.demos_by_task.get(env_type, self.demos)
@@ -240,6 +246,19 @@ PRESETS = {
     # --output as `strong_peers`, it resumes the 20k base (LeRobot's --resume) and reuses the demos and the value
     # head (SO-101 at 20k: train success 0.58, single-attempt 0.42; benchmarks/results/strong_peers/)
     "strong_peers_40k": replace(_STRONG_PEERS, base_steps=40000),
+    # SO-101 with the arm reset to the posture the peer's IK holds (reset_posture="settled"): from the peer's
+    # zero joints, BGR's retries started 1.35 rad from any demo's start and were cut before a grasp
+    # (benchmarks/results/strong_peers/README.md); new demos, base, value head and calibration, strong_peers'
+    # sizes (20k steps first, the gate decides on 40k)
+    "strong_so101_settled": replace(
+        _STRONG_PEERS, tasks={"bgr_so101": ("train", "test")}, env_options={"bgr_so101": {"reset_posture": "settled"}}
+    ),
+    "strong_so101_settled_40k": replace(
+        _STRONG_PEERS,
+        tasks={"bgr_so101": ("train", "test")},
+        env_options={"bgr_so101": {"reset_posture": "settled"}},
+        base_steps=40000,
+    ),
     # the strong preset's plumbing in minutes (a CI test): a few demos, a few steps with a resume, short episodes
     "smoke_strong": replace(
         _FRANKA,

@@ -152,7 +152,9 @@ def collect_demos(preset: Preset, env_type: str, data_root: Path) -> Path:
     from lerobot_bgr_tools.collect import CollectRequest, collect
 
     demos = preset.num_demos(env_type)
-    data = data_root / f"{env_type}_train_{demos}_{preset.obs_type}"
+    options = preset.env_options_of(env_type)
+    named = "".join(f"_{k}-{v}" for k, v in sorted(options.items()))  # e.g. _reset_posture-settled
+    data = data_root / f"{env_type}_train_{demos}_{preset.obs_type}{named}"
     log_line(f"demos: {demos} expert episodes of {env_type}/train -> {data}")
     collect(
         CollectRequest(
@@ -162,6 +164,7 @@ def collect_demos(preset: Preset, env_type: str, data_root: Path) -> Path:
             repo_id=f"local/{data.name}",
             obs_type=preset.obs_type,
             image_size=preset.image_size,
+            env_options={k: str(v) for k, v in options.items()},
             workers=2,
             videos=preset.obs_type != "state",
         )

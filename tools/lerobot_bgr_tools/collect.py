@@ -19,13 +19,14 @@ import shutil
 import signal
 import tempfile
 from concurrent.futures import as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
 from lerobot_bgr_envs.entry_points import load_object
 from lerobot_bgr_envs.tasks import TASKS
+from lerobot_bgr_tools.env_options import check_env_options, parse_env_options
 from lerobot_bgr_tools.workers import spawn_pool
 
 # env name -> (make_env(task, obs_type, image_size), make_expert(env, rng), max_steps, max_length)
@@ -46,6 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["ee", "joint"],
         help="Franka tasks: joint = demos for a joint-position policy (joint states, actions = joints reached)",
     )
+    parser.add_argument(
+        "--env-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a keyword of the task's env constructor, repeatable (e.g. reset_posture=settled for bgr_so101)",
+    )
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0, help="first candidate seed")
     parser.add_argument("--no-videos", action="store_true", help="store camera frames as images, not video")
@@ -65,6 +73,7 @@ class CollectRequest:
     obs_type: str = "state"  # state / pixels_state (env-dependent)
     image_size: int = 84
     control: str = "ee"  # Franka tasks: "joint" relabels demos for a joint-position policy
+    env_options: dict = field(default_factory=dict)  # the task's own env keywords (--env-option), as strings
     workers: int = 1
     seed: int = 0  # first candidate seed
     videos: bool = True  # camera frames as video (else images)
@@ -79,6 +88,7 @@ class Job:
     obs_type: str
     image_size: int
     control: str
+    env_options: tuple[tuple[str, str], ...]
     use_videos: bool
     repo_id: str
     shards: str
@@ -103,10 +113,10 @@ def run_job(job: Job) -> tuple[int, bool, int]:
     out = shard_dir(Path(job.shards), job.seed)
     if out.exists():
         shutil.rmtree(out)  # a shard that was being written when the last run died
-    key = (job.env, job.task, job.obs_type, job.image_size, job.control)
+    key = (job.env, job.task, job.obs_type, job.image_size, job.control, job.env_options)
     if key not in _WORKER_ENVS:  # one env per worker process: a robosuite build costs 2-5 s, an episode ~1 s
         extra = {"control": job.control} if job.control != "ee" else {}
-        _WORKER_ENVS[key] = make_env(job.task, job.obs_type, job.image_size, **extra)
+        _WORKER_ENVS[key] = make_env(job.task, job.obs_type, job.image_size, **extra, **dict(job.env_options))
     ds, res = record_demos(
         lambda: _WORKER_ENVS[key],
         make_expert,
@@ -145,7 +155,9 @@ def _read_log(path: Path) -> dict[int, dict]:
     return out
 
 
-OPTION_KEYS = ("env", "task", "obs_type", "image_size", "control", "seed", "repo_id", "use_videos")
+OPTION_KEYS = ("env", "task", "obs_type", "image_size", "control", "env_options", "seed", "repo_id", "use_videos")
+# what a manifest made before an option existed holds for it
+OPTION_DEFAULTS = {"env_options": {}}
 
 
 def _options(req: CollectRequest) -> dict:
@@ -156,6 +168,7 @@ def _options(req: CollectRequest) -> dict:
         "obs_type": req.obs_type,
         "image_size": req.image_size,
         "control": req.control,
+        "env_options": dict(sorted(req.env_options.items())),
         "seed": req.seed,
         "repo_id": req.repo_id,
         "use_videos": req.videos,
@@ -163,7 +176,9 @@ def _options(req: CollectRequest) -> dict:
 
 
 def _differences(saved: dict, wanted: dict) -> list[str]:
-    """The options that differ (only those the saved record has: older manifests hold fewer)."""
+    """The options that differ (older manifests hold fewer: an option made since reads as its default, others
+    are not compared)."""
+    saved = {**OPTION_DEFAULTS, **saved}
     return [
         f"--{k.replace('_', '-')}: {saved[k]!r} there, {wanted[k]!r} now"
         for k in OPTION_KEYS
@@ -269,6 +284,7 @@ def run(args: argparse.Namespace) -> dict:
             obs_type=args.obs_type,
             image_size=args.image_size,
             control=args.control,
+            env_options=parse_env_options(args.env_option),
             workers=args.workers,
             seed=args.seed,
             videos=not args.no_videos,
@@ -295,6 +311,7 @@ def collect(req: CollectRequest) -> dict:
     variants = getattr(env_cls, "TASKS", None) or getattr(importlib.import_module(env_cls.__module__), "TASKS", None)
     if variants is not None and req.task not in variants:
         raise SystemExit(f"--task {req.task!r} is not a variant of {req.env} (it has: {', '.join(variants)})")
+    check_env_options(req.env, req.env_options)
     quiet_datasets()
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.aggregate import aggregate_datasets
@@ -326,6 +343,7 @@ def collect(req: CollectRequest) -> dict:
         obs_type=req.obs_type,
         image_size=req.image_size,
         control=req.control,
+        env_options=tuple(sorted(req.env_options.items())),
         use_videos=req.videos,
         repo_id=req.repo_id,
         shards=str(shards),

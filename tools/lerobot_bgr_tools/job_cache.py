@@ -26,6 +26,7 @@ from lerobot_bgr_tools.provenance import config_hash, git_commit
 FORMAT = 2
 # Preset fields that say which jobs a run makes, not what any one job does (its start states are its own field)
 RUN_SELECTION = ("tasks", "model_seeds", "episodes")
+IN_ENV_FIELDS = ("env_options",)  # preset fields the fingerprint reads through the job's env fields
 
 
 _DIGESTS: dict = {}  # this process's file digests, by path, size and modification time
@@ -66,11 +67,13 @@ def job_fingerprint(job) -> str:
         "eval_seeds": list(job.eval_seeds),
         "horizon": job.horizon,
         "overrides": {k: str(v) for k, v in sorted(job.overrides.items())},
-        "env_fields": {k: str(v) for k, v in sorted(job.env_fields.items())},
+        # the preset's env options with the job's own fields (so the preset hash below leaves env_options out:
+        # presets without any keep the fingerprints they had before the field existed)
+        "env_fields": {k: str(v) for k, v in sorted(job.all_env_fields.items())},
         "common_noise": job.common_noise,
         # the preset's settings but those that choose *which* jobs run (--tasks, --variants, --model-seeds, the
         # episode count): a run restricted to some of them reuses and is reused by the whole run's jobs
-        "preset": config_hash({k: v for k, v in vars(job.preset).items() if k not in RUN_SELECTION}),
+        "preset": config_hash({k: v for k, v in vars(job.preset).items() if k not in RUN_SELECTION + IN_ENV_FIELDS}),
         "base": checkpoint_digest(job.base),
         "value": checkpoint_digest(job.value),
     }

@@ -33,13 +33,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon", type=int, default=None, help="policy steps per rollout (default: the task's)")
     parser.add_argument("--merge-with", type=Path, default=None, help="a demo dataset root to merge the rollouts with")
     parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument(
+        "--env-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an EnvConfig field of the env, repeatable (e.g. reset_posture=settled for bgr_so101)",
+    )
 
 
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr record-rollouts``: the parsed flags passed to :func:`record_rollouts`."""
+    from lerobot_bgr_tools.env_options import parse_env_options
+
     return record_rollouts(
         args.base, args.value, args.env, args.out, variant=args.variant, episodes=args.episodes, seed=args.seed,
         horizon=args.horizon, merge_with=args.merge_with, batch_size=args.batch_size,
+        env_options=parse_env_options(args.env_option),
     )  # fmt: skip
 
 
@@ -55,11 +65,13 @@ def record_rollouts(
     horizon: int | None = None,
     merge_with: Path | None = None,
     batch_size: int = 8,
+    env_options: dict | None = None,
 ) -> dict:
     """Roll the bare ``base`` out once per seed on ``env``'s ``variant`` and write every episode to
     ``out / "rollouts"`` (a LeRobotDataset with ``next.reward``); with ``merge_with``, also
     ``out / "demos_and_rollouts"`` (:func:`merge_demos_and_rollouts`). Returns (and writes to
-    ``out / "outcomes.json"``) the seeds and which succeeded."""
+    ``out / "outcomes.json"``) the seeds and which succeeded. ``env_options``: EnvConfig fields of the env (e.g.
+    SO-101's ``reset_posture``), as the base's demos were recorded."""
     import torch
 
     from lerobot_bgr_envs.recording import dataset_features, write_episodes
@@ -79,7 +91,8 @@ def record_rollouts(
     obs = trained_obs(policy_config(base))
     with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints a line per weights file
         policy, pre, post = make_bgr_policy(env, variant, base, value, "base", **obs)
-    make_env = make_env_fn(env, variant, **obs)
+    env_options = dict(env_options or {})
+    make_env = make_env_fn(env, variant, **obs, **env_options)
     probe = make_env()
     features = dataset_features(
         probe.observation_space, probe.action_space.shape[0], use_videos=False,
@@ -96,7 +109,7 @@ def record_rollouts(
     )  # fmt: skip
     write_episodes(frames, out / "rollouts", f"local/{env}_{variant}_rollouts", features, fps=fps, task=task)
     record = {
-        "env": env, "variant": variant, "base": str(base), "seeds": seeds,
+        "env": env, "variant": variant, "env_options": env_options, "base": str(base), "seeds": seeds,
         "success": [o.success for o in outcomes], "steps": [o.steps for o in outcomes],
         "first_failure_step": [o.first_failure_step for o in outcomes],
         "success_rate": sum(o.success for o in outcomes) / len(outcomes),

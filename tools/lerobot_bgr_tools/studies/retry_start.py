@@ -99,13 +99,14 @@ def run(args: argparse.Namespace) -> dict:
         {"progress_ratio": args.progress_ratio}, **obs,
     )  # fmt: skip
     k = policy.config.k
-    position_dims = list(range(3))  # the delta_ee / ee action spaces' point comes first in the state
+    position_dims = list(policy.build_action_space().state_position)  # the moved point's state dims
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     rows, successes = [], 0
     for start in range(0, len(seeds), preset.batch_size):  # one batch per call: policy.telemetry is its records
         batch, frames = seeds[start : start + preset.batch_size], []
         outcomes = evaluate(
-            policy, pre, post, make_env_fn(args.env, args.variant, **obs), batch, horizon=preset.horizon_of(args.env),
+            policy, pre, post, make_env_fn(args.env, args.variant, **obs, **preset.env_options_of(args.env)), batch,
+            horizon=preset.horizon_of(args.env),
             batch_size=len(batch), common_noise=True, episode_frames=frames, desc=f"{args.env}/{args.variant}",
         )  # fmt: skip
         records = policy.telemetry
