@@ -35,6 +35,12 @@ def test_a_retry_starts_after_its_recovery_and_is_measured_from_the_reset_state(
     assert first["moved"] == pytest.approx(0.03) and retry["moved"] == pytest.approx(0.03)
     assert (first["cut"], first["cut_before_grasp"], first["steps"]) == (True, False, 6)
     assert (retry["cut"], retry["cut_before_grasp"], retry["steps"]) == (True, True, 6)
+    world = np.zeros((16, 3))
+    world[7:] = [0.03, 0.04, 0.0]  # the first attempt left the block 5 cm from where the episode began
+    moved = attempt_rows(recs, states, posture_dims=[2, 3], position_dims=[0, 1], look=3, world=world)
+    assert [r["world_moved"] for r in moved] == [0.0, pytest.approx(0.05)]
+    assert summarise(moved)["retry"]["world_moved"]["mean"] == pytest.approx(0.05)
+    assert "world_moved" not in first
     s = summarise(rows)
     assert s["first"]["attempts"] == 1 and s["retry"]["cut_before_grasp"] == 1
     assert s["retry"]["posture_offset"]["mean"] == pytest.approx(0.5)

@@ -15,6 +15,8 @@ step after a recovery ended), reports:
   difference; on SO-101 the five joint positions, radians);
 * the value head's expected progress at the attempt's first step, and its rise over the next ``--look`` steps;
 * how far the action space's point moved in those steps;
+* with ``--world-dims`` (``environment_state`` dims, e.g. the block's position): how far the world is from the
+  episode's reset at the attempt's first step (a failed attempt may have moved the object);
 * whether the monitor cut the attempt, whether before the attempt had commanded a grasp, and after how many steps.
 
 First attempts and retries are summarised apart: a retry that starts outside the demos moves and progresses
@@ -34,12 +36,18 @@ from lerobot_bgr.telemetry import StepRecord
 
 
 def attempt_rows(
-    records: list[StepRecord], states: np.ndarray, posture_dims: list[int], position_dims: list[int], look: int
+    records: list[StepRecord],
+    states: np.ndarray,
+    posture_dims: list[int],
+    position_dims: list[int],
+    look: int,
+    world: np.ndarray | None = None,
 ) -> list[dict]:
     """One row per attempt of one episode: ``records`` its step records (step 0 on), ``states`` ``[steps, S]``
-    the states acted on. An attempt starts at step 0 and at the step after each recovery ended; one with fewer
-    than ``look`` steps of its own (before its trigger or the episode's end) is reported without its rise."""
-    if len(records) != len(states):
+    the states acted on, ``world`` (optional, ``[steps, W]``) the world dims to compare with the reset. An attempt
+    starts at step 0 and at the step after each recovery ended; one with fewer than ``look`` steps of its own
+    (before its trigger or the episode's end) is reported without its rise."""
+    if len(records) != len(states) or (world is not None and len(world) != len(states)):
         raise ValueError(f"{len(records)} step records against {len(states)} states: not one episode")
     starts = [0] + [t + 1 for t, r in enumerate(records) if r.recovery_outcome and t + 1 < len(records)]
     rows = []
@@ -56,6 +64,8 @@ def attempt_rows(
             "cut_before_grasp": bool(trig) and not records[trig[0]].grasped,
             "steps": last - t0 + 1,
         }
+        if world is not None:
+            row["world_moved"] = float(np.linalg.norm(world[t0] - world[0]))
         if t0 + look <= last:
             row["value_rise"] = records[t0 + look].value_mean - records[t0].value_mean
             row["moved"] = float(np.linalg.norm(states[t0 + look, position_dims] - states[t0, position_dims]))
@@ -73,7 +83,7 @@ def summarise(rows: list[dict]) -> dict:
         if not group:
             continue
         s = {"attempts": len(group), **{key: sum(r[key] for r in group) for key in ("cut", "cut_before_grasp")}}
-        for key in ("posture_offset", "value_at_start", "value_rise", "moved", "steps"):
+        for key in ("posture_offset", "value_at_start", "value_rise", "moved", "world_moved", "steps"):
             vals = [r[key] for r in group if key in r]
             if vals:
                 s[key] = {"mean": float(np.mean(vals)), "median": float(np.median(vals)), "n": len(vals)}
@@ -112,14 +122,19 @@ def run(args: argparse.Namespace) -> dict:
         records = policy.telemetry
         for e, (seed, episode, outcome) in enumerate(zip(batch, frames, outcomes, strict=True)):
             states = np.stack([np.asarray(f["observation.state"], np.float64) for f in episode])
+            world = None
+            if args.world_dims:
+                env = np.stack([np.asarray(f["observation.environment_state"], np.float64) for f in episode])
+                world = env[:, args.world_dims]
             mine = [r for r in records if r.env_index == e][: len(states)]
-            for row in attempt_rows(mine, states, args.posture_dims, position_dims, args.look):
+            for row in attempt_rows(mine, states, args.posture_dims, position_dims, args.look, world):
                 rows.append({"seed": seed, "success": outcome.success, **row})
             successes += outcome.success
     return {
         "command": "python benchmarks/retry_start.py " + " ".join(args.argv),
         "env": args.env, "variant": args.variant, "method": args.method, "seeds": [seeds[0], seeds[-1]],
         "progress_ratio": args.progress_ratio, "k": k, "look": args.look, "posture_dims": args.posture_dims,
+        "world_dims": args.world_dims,
         "success": successes / len(seeds), "summary": summarise(rows), "attempts": rows,
     }  # fmt: skip
 
@@ -138,6 +153,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--first-seed", type=int, default=100_000, help="development start states, not a held-out block")
     p.add_argument("--episodes", type=int, default=16)
     p.add_argument("--posture-dims", type=int, nargs="+", required=True, help="state dims the recovery does not fix")
+    p.add_argument(
+        "--world-dims",
+        type=int,
+        nargs="*",
+        default=[],
+        help="environment_state dims to compare with the reset (e.g. the block's position: 0 1 2)",
+    )
     p.add_argument("--look", type=int, default=10, help="policy steps after an attempt's start to measure over")
     p.add_argument("--out", type=Path, default=None)
     argv = sys.argv[1:] if argv is None else argv
@@ -148,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
     report["seconds"] = round(time.time() - t0, 1)
     for name, s in report["summary"].items():
         parts = [f"{name}: {s['attempts']} attempts, {s['cut']} cut, {s['cut_before_grasp']} of them before a grasp"]
-        for key in ("posture_offset", "value_at_start", "value_rise", "moved", "steps"):
+        for key in ("posture_offset", "value_at_start", "value_rise", "moved", "world_moved", "steps"):
             if key in s:
                 parts.append(f"{key} mean {s[key]['mean']:.3f} (median {s[key]['median']:.3f})")
         print("; ".join(parts))
