@@ -268,3 +268,22 @@ def test_failure_value_benchmark_scores_heads_on_the_same_rollouts(tmp_path):
     assert [(ok, onset) for ok, onset, _ in saved["runs"]["train"]] == [(True, None), (True, None), (False, None)]
     assert saved["runs"]["test"][0][:2] == (False, onset) and torch.equal(saved["runs"]["test"][0][2], knowing)
     assert saved["monitor"] == {"expected_progress_per_step": rate, "k": 10, "n_std": 2.0, "num_bins": 50}
+
+
+def test_record_rollouts_refuses_env_options_its_env_does_not_take_before_loading_anything(tmp_path):
+    """``--env-option`` (e.g. SO-101's ``reset_posture``) is checked against the env's config first: a field it
+    lacks, or a value it rejects, is named, and nothing is loaded or written."""
+    import subprocess
+    import sys
+
+    def run(option):
+        cmd = [sys.executable, "-m", "lerobot_bgr_tools.cli", "record-rollouts", "--base", str(tmp_path / "none"),
+               "--value", str(tmp_path / "none"), "--env", "bgr_so101", "--out", str(tmp_path / "out"),
+               "--env-option", option]  # fmt: skip
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+    res = run("reset_pose=settled")
+    assert res.returncode != 0 and "bgr_so101 has no env field 'reset_pose'" in res.stderr
+    res = run("reset_posture=upright")
+    assert res.returncode != 0 and "reset_posture must be one of ('peer', 'settled')" in res.stderr
+    assert not (tmp_path / "out").exists()

@@ -6,6 +6,7 @@ and policies here, so none of them reaches into another tool's internals.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -43,10 +44,14 @@ def env_config(env_type: str, variant: str, obs_type: str = "state", image_size:
     (e.g. SimObjectLift's ``objects``), checked by the config itself."""
     if env_type not in TASKS:
         raise ValueError(f"unknown env type {env_type!r}; expected one of {sorted(TASKS)}")
+    cls = load_object(TASKS[env_type].env_config)
+    unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+        raise ValueError(f"{env_type} has no env field {', '.join(map(repr, unknown))} (--env.<field> of LeRobot)")
     kw: dict = {"task": variant, **fields}
     if obs_type != "state":
         kw |= {"obs_type": obs_type, "image_size": image_size}
-    return load_object(TASKS[env_type].env_config)(**kw)
+    return cls(**kw)
 
 
 def make_env_fn(env_type: str, variant: str, obs_type: str = "state", image_size: int = 84, **fields) -> Callable:
