@@ -181,6 +181,14 @@ _STRONG_PEERS = replace(
     calibration_target_rate=DEFAULT_FALSE_TRIGGER_RATE,
 )
 
+# SO-101 with the arm reset to the posture the peer's IK holds (reset_posture="settled"): from the peer's zero
+# joints, BGR's retries started 1.35 rad from any demo's start and were cut before a grasp
+# (benchmarks/results/strong_peers/README.md); new demos, base, value head and calibration, strong_peers' sizes
+# (20k steps first; `_40k` trains on, the same --output, when the gate misses)
+_SO101_SETTLED = replace(
+    _STRONG_PEERS, tasks={"bgr_so101": ("train", "test")}, env_options={"bgr_so101": {"reset_posture": "settled"}}
+)
+
 PRESETS = {
     # plumbing only: minutes on a laptop CPU; the numbers mean nothing
     "smoke": replace(_POINT, tasks={"bgr_point": ("test",)}, demos=20, base_steps=40, value_steps=20, **_SMOKE),
@@ -250,15 +258,8 @@ PRESETS = {
     # zero joints, BGR's retries started 1.35 rad from any demo's start and were cut before a grasp
     # (benchmarks/results/strong_peers/README.md); new demos, base, value head and calibration, strong_peers'
     # sizes (20k steps first, the gate decides on 40k)
-    "strong_so101_settled": replace(
-        _STRONG_PEERS, tasks={"bgr_so101": ("train", "test")}, env_options={"bgr_so101": {"reset_posture": "settled"}}
-    ),
-    "strong_so101_settled_40k": replace(
-        _STRONG_PEERS,
-        tasks={"bgr_so101": ("train", "test")},
-        env_options={"bgr_so101": {"reset_posture": "settled"}},
-        base_steps=40000,
-    ),
+    "strong_so101_settled": _SO101_SETTLED,
+    "strong_so101_settled_40k": replace(_SO101_SETTLED, base_steps=40000),
     # the strong preset's plumbing in minutes (a CI test): a few demos, a few steps with a resume, short episodes
     "smoke_strong": replace(
         _FRANKA,

@@ -45,10 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict:
     """``lerobot-bgr record-rollouts``: the parsed flags passed to :func:`record_rollouts`."""
     from lerobot_bgr_tools.env_options import parse_env_options
+    from lerobot_bgr_tools.factory import env_config
 
-    try:
+    try:  # the env's config names an unknown field or a rejected value before anything loads
         env_options = parse_env_options(args.env_option)
-        check_env_fields(args.env, args.variant, env_options)
+        env_config(args.env, args.variant, **env_options)
     except ValueError as err:
         raise SystemExit(f"--env-option: {err}") from None
     return record_rollouts(
@@ -56,13 +57,6 @@ def run(args: argparse.Namespace) -> dict:
         horizon=args.horizon, merge_with=args.merge_with, batch_size=args.batch_size,
         env_options=env_options,
     )  # fmt: skip
-
-
-def check_env_fields(env: str, variant: str, env_options: dict) -> None:
-    """The env's config built with ``env_options`` (an unknown field or a bad value raises ``ValueError``)."""
-    from lerobot_bgr_tools.factory import env_config
-
-    env_config(env, variant, **env_options)
 
 
 def record_rollouts(
